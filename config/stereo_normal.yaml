@@ -1,0 +1,32 @@
+# SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
+# SPDX-License-Identifier: Apache-2.0
+#
+# Default rig: a forward-looking stereo pair on a rover's base_link (REP-103:
+# x forward, y left, z up), 12 cm base, 0.8 m above the ground, plus a third
+# camera above the pair used for principal-point correction. All centres lie
+# in one plane orthogonal to the optical axis, so every pair is normal.
+stereo_normal_triangulation:
+  ros__parameters:
+    base_frame: base_link
+    camera_names: [left, right, top]
+    cameras:
+      left:
+        position: [0.30, 0.06, 0.80]        # projection centre, base frame, m
+      right:
+        position: [0.30, -0.06, 0.80]
+      top:
+        position: [0.30, 0.0, 0.92]
+    optical_axis: [1.0, 0.0, 0.0]           # camera z (forward) in base_link
+    image_x_axis: [0.0, -1.0, 0.0]          # camera x (right) in base_link
+    triangulation_pair: [left, right]
+    keypoints_rectified: true
+    max_epipolar_error_px: 1.0
+    min_disparity_px: 0.0
+    max_range_m: 100.0
+    drop_invalid: false
+    focal_length_tolerance: 0.001           # relative fx mismatch allowed in a pair
+    baseline_tolerance_m: 0.005             # camera-info baseline vs centres: warn beyond
+    normal_tolerance: 0.000001              # |cos| base vs axis
+    keypoint_qos_depth: 10
+    reference_observations_file: ''
+    correction_iterations: 3
