@@ -1,0 +1,770 @@
+# SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
+# SPDX-License-Identifier: Apache-2.0
+"""
+Conversions between ROS messages and numpy arrays.
+
+The one module that knows both sides: sensor_msgs/PointCloud2 and
+sensor_msgs/CameraInfo on one, numpy arrays and a frozen `CameraModel` on the
+other. It imports message packages and OpenCV, never rclpy's Node machinery,
+so it is importable (and testable) without a running node.
+
+Reading a PointCloud2
+---------------------
+`read_keypoint_pairs` and `read_reference_observations` accept any
+little-endian cloud whose named fields are FLOAT32 or FLOAT64 with count 1,
+at any offsets, with any extra fields, any padding in `point_step` and in
+`row_step`, and any `height` (organised clouds are read row by row, all
+rows). A malformed cloud raises `CloudFormatError`, whose `reason` is one of
+`CLOUD_FORMAT_ERROR_REASONS`.
+
+Two things are deliberately *not* format errors:
+
+- An empty cloud (``width * height == 0``) whose fields and layout are
+  valid is a frame in which the matcher found nothing. It reads as arrays
+  with zero rows, so the node can answer it with an empty ``points`` cloud
+  carrying the same stamp (one output per input). A cloud without the
+  fields is still ``missing_field``, empty or not.
+- Non-finite values (NaN, inf) are returned as they are; the node masks
+  them per pair (and NaN is the convention for "unseen" in reference
+  observations).
+"""
+
+import array
+from dataclasses import dataclass
+import types
+
+import cv2
+import numpy as np
+from numpy.lib import recfunctions
+from sensor_msgs.msg import PointCloud2
+from sensor_msgs.msg import PointField
+from std_msgs.msg import Header
+
+__all__ = [
+    'CLOUD_FORMAT_ERROR_REASONS',
+    'CameraModel',
+    'CloudFormatError',
+    'KEYPOINT_PAIR_FIELDS',
+    'camera_model_from_info',
+    'make_point_cloud',
+    'read_keypoint_pairs',
+    'read_reference_observations',
+    'rectified_intrinsics',
+    'rectify_points',
+]
+
+#: Every value `CloudFormatError.reason` can take, with its meaning. The codes
+#: are stable (the node counts dropped messages by them).
+CLOUD_FORMAT_ERROR_REASONS = types.MappingProxyType({
+    'big_endian': 'is_bigendian is true; only little-endian clouds are read',
+    'missing_field': 'a field the reader needs is absent',
+    'duplicate_field': 'a field the reader needs is declared more than once',
+    'bad_datatype': 'a field the reader needs is not FLOAT32 (7) or FLOAT64 (8)',
+    'bad_count': 'a field the reader needs has a count other than 1',
+    'bad_layout': (
+        'a field extends past point_step or overlaps another field the reader '
+        'needs, row_step < width * point_step, or len(data) != height * row_step'
+    ),
+})
+
+#: Default field names of a keypoint-pair cloud, in the order
+#: (u_left, v_left, u_right, v_right); pixels.
+KEYPOINT_PAIR_FIELDS = ('u_left', 'v_left', 'u_right', 'v_right')
+
+_FLOAT_DTYPES = {
+    PointField.FLOAT32: np.dtype('<f4'),
+    PointField.FLOAT64: np.dtype('<f8'),
+}
+_DATATYPE_NAMES = {
+    PointField.INT8: 'INT8',
+    PointField.UINT8: 'UINT8',
+    PointField.INT16: 'INT16',
+    PointField.UINT16: 'UINT16',
+    PointField.INT32: 'INT32',
+    PointField.UINT32: 'UINT32',
+    PointField.FLOAT32: 'FLOAT32',
+    PointField.FLOAT64: 'FLOAT64',
+}
+
+# Distortion models rectify_points understands, with the lengths of D each
+# accepts besides 0 (no distortion). plumb_bob and rational_polynomial are
+# the same OpenCV model family, which takes 4, 5, 8, 12 or 14 coefficients.
+_DISTORTION_LENGTHS = {
+    'plumb_bob': (4, 5, 8, 12, 14),
+    'rational_polynomial': (4, 5, 8, 12, 14),
+    'equidistant': (4,),
+}
+# OpenCV's default undistortPoints stops after 5 iterations, which leaves
+# errors of a quarter pixel at the corners of a wide-angle lens. Iterate to a
+# reprojection error below 1e-10 px instead (at most 100 iterations).
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+_ROTATION_TOLERANCE = 1e-6
+_HOMOGENEOUS_ROW_TOLERANCE = 1e-9
+
+
+class CloudFormatError(ValueError):
+    """
+    A PointCloud2 whose layout or fields cannot be read.
+
+    Attributes
+    ----------
+    reason : str
+        A stable snake_case code, one of `CLOUD_FORMAT_ERROR_REASONS`.
+
+    """
+
+    def __init__(self, reason, message):
+        if reason not in CLOUD_FORMAT_ERROR_REASONS:
+            raise ValueError(f'unknown CloudFormatError reason {reason!r}')
+        super().__init__(message)
+        self.reason = reason
+
+
+# --------------------------------------------------------------------------
+# Reading PointCloud2
+# --------------------------------------------------------------------------
+
+def _field_names_text(msg):
+    names = [field.name for field in msg.fields]
+    return ', '.join(repr(name) for name in names) if names else 'none'
+
+
+def _find_fields(msg, names):
+    """
+    Return {name: PointField} for those of `names` the cloud declares.
+
+    Raises `CloudFormatError` for a big-endian cloud or a wanted name that is
+    declared twice; absent names are simply not in the result.
+    """
+    if msg.is_bigendian:
+        raise CloudFormatError(
+            'big_endian', 'PointCloud2 is big-endian (is_bigendian = true); '
+            'only little-endian clouds are supported')
+    wanted = set(names)
+    found = {}
+    for field in msg.fields:
+        if field.name not in wanted:
+            continue
+        if field.name in found:
+            raise CloudFormatError(
+                'duplicate_field', f'PointCloud2 declares field {field.name!r} twice '
+                f'(offsets {found[field.name].offset} and {field.offset})')
+        found[field.name] = field
+    return found
+
+
+def _check_layout(msg, fields):
+    """
+    Validate datatypes, extents and the cloud's sizes; return the dtypes.
+
+    Parameters
+    ----------
+    msg : sensor_msgs.msg.PointCloud2
+        The cloud.
+    fields : list of sensor_msgs.msg.PointField
+        The fields that will be read.
+
+    Returns
+    -------
+    list of numpy.dtype
+        Little-endian float dtype of each field, in order.
+
+    """
+    dtypes = []
+    for field in fields:
+        if field.datatype not in _FLOAT_DTYPES:
+            found = _DATATYPE_NAMES.get(field.datatype, 'unknown')
+            raise CloudFormatError(
+                'bad_datatype', f'field {field.name!r} has datatype {field.datatype} '
+                f'({found}); expected 7 (FLOAT32) or 8 (FLOAT64)')
+        if field.count != 1:
+            raise CloudFormatError(
+                'bad_count', f'field {field.name!r} has count {field.count}; expected 1')
+        dtypes.append(_FLOAT_DTYPES[field.datatype])
+    point_step = msg.point_step
+    spans = []
+    for field, dtype in zip(fields, dtypes):
+        end = field.offset + dtype.itemsize
+        if end > point_step:
+            raise CloudFormatError(
+                'bad_layout', f'field {field.name!r} (offset {field.offset}, '
+                f'{dtype.itemsize} bytes) ends at byte {end}, past point_step '
+                f'{point_step} (by {end - point_step} bytes)')
+        spans.append((field.offset, end, field.name))
+    spans.sort()
+    for (_, end_a, name_a), (start_b, end_b, name_b) in zip(spans, spans[1:]):
+        if start_b < end_a:
+            raise CloudFormatError(
+                'bad_layout', f'fields {name_a!r} and {name_b!r} overlap: {name_a!r} ends '
+                f'at byte {end_a}, {name_b!r} starts at byte {start_b}')
+    row_bytes = msg.width * point_step
+    if msg.row_step < row_bytes:
+        raise CloudFormatError(
+            'bad_layout', f'row_step {msg.row_step} < width {msg.width} * point_step '
+            f'{point_step} = {row_bytes} (short by {row_bytes - msg.row_step} bytes)')
+    expected = msg.height * msg.row_step
+    if len(msg.data) != expected:
+        difference = len(msg.data) - expected
+        raise CloudFormatError(
+            'bad_layout', f'len(data) = {len(msg.data)} bytes but height {msg.height} '
+            f'* row_step {msg.row_step} = {expected} '
+            f'({"too long" if difference > 0 else "too short"} by {abs(difference)} bytes)')
+    return dtypes
+
+
+def _field_view(msg, field, dtype):
+    """Return the (height, width) strided view of one field of `msg.data`."""
+    return np.ndarray(
+        shape=(msg.height, msg.width), dtype=dtype, buffer=msg.data,
+        offset=field.offset, strides=(msg.row_step, msg.point_step))
+
+
+def _read_columns(msg, fields, dtypes):
+    """
+    Return the named fields as one read-only (N, k) array, N = height * width.
+
+    A zero-copy view of `msg.data` when the fields share a dtype, lie next to
+    each other in the order asked and rows carry no padding (or height is 1);
+    otherwise one copy. The dtype is float32 when every field is FLOAT32,
+    float64 otherwise.
+    """
+    count = msg.height * msg.width
+    out_dtype = np.dtype(np.float32 if all(d.itemsize == 4 for d in dtypes) else np.float64)
+    if count == 0:
+        columns = np.empty((0, len(fields)), dtype=out_dtype)
+        columns.flags.writeable = False
+        return columns
+    itemsize = dtypes[0].itemsize
+    adjacent = all(
+        dtype == dtypes[0] and field.offset == fields[0].offset + k * itemsize
+        for k, (field, dtype) in enumerate(zip(fields, dtypes)))
+    unpadded = msg.height == 1 or msg.row_step == msg.width * msg.point_step
+    if adjacent and unpadded:
+        columns = np.ndarray(
+            shape=(count, len(fields)), dtype=dtypes[0], buffer=msg.data,
+            offset=fields[0].offset, strides=(msg.point_step, itemsize))
+    else:
+        columns = np.empty((count, len(fields)), dtype=out_dtype)
+        grid = columns.reshape(msg.height, msg.width, len(fields))   # a view: C-contiguous
+        for k, (field, dtype) in enumerate(zip(fields, dtypes)):
+            grid[:, :, k] = _field_view(msg, field, dtype)
+    columns.flags.writeable = False
+    return columns
+
+
+def _check_names(names, what):
+    if isinstance(names, str):
+        raise ValueError(f'{what} must be a sequence of names, got the string {names!r}')
+    names = tuple(names)
+    if not names or not all(isinstance(name, str) and name for name in names):
+        raise ValueError(f'{what} must be non-empty strings, got {names!r}')
+    if len(set(names)) != len(names):
+        raise ValueError(f'{what} must be distinct, got {names!r}')
+    return names
+
+
+def read_keypoint_pairs(msg, fields=KEYPOINT_PAIR_FIELDS):
+    """
+    Read matched keypoint pairs from a PointCloud2 (one point per pair).
+
+    Parameters
+    ----------
+    msg : sensor_msgs.msg.PointCloud2
+        Little-endian cloud of any height; fields FLOAT32 or FLOAT64 with
+        count 1, any offsets, extra fields ignored, padding allowed.
+    fields : sequence of 4 str
+        Names of (u_left, v_left, u_right, v_right), pixels.
+
+    Returns
+    -------
+    uv_left : numpy.ndarray, shape (N, 2)
+        Left-camera image coordinates (u, v) in pixels, N = height * width,
+        row-major over an organised cloud.
+    uv_right : numpy.ndarray, shape (N, 2)
+        Right-camera image coordinates (u, v) in pixels.
+
+    Both arrays are read-only and share one dtype: float32 when all four
+    fields are FLOAT32, float64 otherwise. When the four fields are adjacent
+    in this order with one dtype and rows are unpadded, they are zero-copy
+    views of ``msg.data`` (which they keep alive). An empty cloud gives
+    (0, 2) arrays. Non-finite values are returned unchanged.
+
+    Raises
+    ------
+    CloudFormatError
+        If the cloud cannot be read; ``reason`` says why.
+    ValueError
+        If `fields` is not 4 distinct names.
+
+    """
+    names = _check_names(fields, 'fields')
+    if len(names) != 4:
+        raise ValueError(f'fields must name 4 fields (u_left, v_left, u_right, v_right), '
+                         f'got {len(names)}: {names!r}')
+    found = _find_fields(msg, names)
+    missing = [name for name in names if name not in found]
+    if missing:
+        raise CloudFormatError(
+            'missing_field', f'PointCloud2 has no field '
+            f'{", ".join(repr(name) for name in missing)} '
+            f'(fields present: {_field_names_text(msg)})')
+    ordered = [found[name] for name in names]
+    columns = _read_columns(msg, ordered, _check_layout(msg, ordered))
+    return columns[:, 0:2], columns[:, 2:4]
+
+
+def read_reference_observations(msg, camera_names):
+    """
+    Read reference-mark observations from a PointCloud2 (one point per mark).
+
+    A camera whose fields ``u_<camera>`` and ``v_<camera>`` are both absent
+    saw none of the marks: its column is NaN. Only when no camera of the rig
+    has fields at all is the cloud an error.
+
+    Parameters
+    ----------
+    msg : sensor_msgs.msg.PointCloud2
+        Little-endian cloud of any height with fields ``u_<camera>``,
+        ``v_<camera>`` (FLOAT32 or FLOAT64, count 1) in pixels, NaN where
+        the camera did not see the mark; extra fields ignored.
+    camera_names : sequence of str
+        The rig's cameras, in the order of the result's second axis.
+
+    Returns
+    -------
+    numpy.ndarray, shape (M, n, 2), float64
+        Image coordinates (u, v) in pixels of mark m in camera c at
+        ``[m, c]``; M = height * width, n = len(camera_names). A new,
+        writeable array; non-finite values are returned unchanged.
+
+    Raises
+    ------
+    CloudFormatError
+        ``missing_field`` if no camera's fields are present, or a camera has
+        one of its two fields but not the other; any other reason as for
+        `read_keypoint_pairs`.
+    ValueError
+        If `camera_names` is empty or not distinct strings.
+
+    """
+    cameras = _check_names(camera_names, 'camera_names')
+    wanted = [(f'u_{camera}', f'v_{camera}') for camera in cameras]
+    found = _find_fields(msg, [name for pair in wanted for name in pair])
+    if not found:
+        expected = ', '.join(repr(name) for pair in wanted for name in pair)
+        raise CloudFormatError(
+            'missing_field', f'PointCloud2 has none of the fields {expected} of cameras '
+            f'{", ".join(repr(c) for c in cameras)} (fields present: {_field_names_text(msg)})')
+    for camera, (u_name, v_name) in zip(cameras, wanted):
+        if (u_name in found) != (v_name in found):
+            has, lacks = (u_name, v_name) if u_name in found else (v_name, u_name)
+            raise CloudFormatError(
+                'missing_field', f'camera {camera!r} has field {has!r} but no {lacks!r} '
+                f'(fields present: {_field_names_text(msg)})')
+    present = [name for pair in wanted for name in pair if name in found]
+    fields = [found[name] for name in present]
+    dtypes = dict(zip(present, _check_layout(msg, fields)))
+    observations = np.full((msg.height * msg.width, len(cameras), 2), np.nan)
+    if observations.shape[0] == 0:
+        return observations
+    grid = observations.reshape(msg.height, msg.width, len(cameras), 2)   # a view
+    for c, pair in enumerate(wanted):
+        for axis, name in enumerate(pair):
+            if name in found:
+                grid[:, :, c, axis] = _field_view(msg, found[name], dtypes[name])
+    return observations
+
+
+# --------------------------------------------------------------------------
+# Building PointCloud2
+# --------------------------------------------------------------------------
+
+def _as_columns(columns, names):
+    """Return `columns` as an (N, K) numeric array, viewing structured input."""
+    if isinstance(columns, np.ndarray) and columns.dtype.names is not None:
+        if tuple(columns.dtype.names) != names:
+            raise ValueError(f'structured columns have fields {columns.dtype.names!r}, '
+                             f'but field_names are {names!r}')
+        if columns.ndim != 1:
+            raise ValueError(f'structured columns must have shape (N,), got {columns.shape}')
+        # A view when the fields share one dtype and are packed, else a copy.
+        return recfunctions.structured_to_unstructured(columns, copy=False)
+    array_2d = np.asarray(columns)
+    if array_2d.ndim != 2 or array_2d.shape[1] != len(names):
+        raise ValueError(f'columns must have shape (N, {len(names)}) for fields {names!r}, '
+                         f'got {array_2d.shape}')
+    if not (np.issubdtype(array_2d.dtype, np.floating)
+            or np.issubdtype(array_2d.dtype, np.integer)
+            or array_2d.dtype == np.bool_):
+        raise ValueError(f'columns must be real numbers, got dtype {array_2d.dtype}')
+    return array_2d
+
+
+def make_point_cloud(header, columns, field_names, dtype=np.float32):
+    """
+    Build an unorganised (height 1), little-endian PointCloud2 from columns.
+
+    Parameters
+    ----------
+    header : std_msgs.msg.Header
+        Stamp and frame of the cloud; copied, so the caller's header (often
+        an input message's) is never shared with the output.
+    columns : array_like, shape (N, K), or numpy structured array, shape (N,)
+        One row per point, one column per field. A structured array must
+        have exactly the fields `field_names`, in order. Values are cast to
+        `dtype`; values beyond float32's range become +-inf.
+    field_names : sequence of K str
+        Names of the fields, in column order (offsets follow that order).
+    dtype : numpy.float32 or numpy.float64
+        Datatype of every field (FLOAT32 or FLOAT64).
+
+    Returns
+    -------
+    sensor_msgs.msg.PointCloud2
+        ``height = 1``, ``width = N``, ``point_step = K * itemsize``,
+        ``row_step = N * point_step``, ``is_bigendian = false`` and
+        ``is_dense`` false exactly when some value is non-finite.
+
+    Raises
+    ------
+    ValueError
+        If the shape does not match `field_names`, the names are not
+        distinct strings, or `dtype` is not float32 or float64.
+
+    Notes
+    -----
+    ``data`` is filled from the numpy buffer with one copy: the bytes of a
+    C-contiguous little-endian array of `dtype` (or such a packed structured
+    array) are copied as they are; anything else is cast and de-strided in
+    that same single pass into the message's buffer.
+
+    """
+    names = _check_names(field_names, 'field_names')
+    out_dtype = np.dtype(dtype)
+    if out_dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise ValueError(f'dtype must be float32 or float64, got {out_dtype}')
+    out_dtype = out_dtype.newbyteorder('<')
+    values = _as_columns(columns, names)
+    count, width = values.shape[0], len(names)
+    datatype = PointField.FLOAT32 if out_dtype.itemsize == 4 else PointField.FLOAT64
+
+    if values.dtype == out_dtype and values.flags.c_contiguous:
+        data = array.array('B')
+        data.frombytes(memoryview(values).cast('B'))
+        view = values
+    else:
+        data = array.array('B', b'\0') * (count * width * out_dtype.itemsize)
+        view = np.frombuffer(data, dtype=out_dtype).reshape(count, width)
+        with np.errstate(over='ignore'):
+            np.copyto(view, values, casting='same_kind')
+
+    # check_fields=True makes the generated data setter keep our array.array
+    # as it is; with the default (ROS_PYTHON_CHECK_FIELDS unset) it would copy
+    # the whole buffer once more.
+    msg = PointCloud2(check_fields=True)
+    msg.header = Header(frame_id=header.frame_id)
+    msg.header.stamp.sec = header.stamp.sec
+    msg.header.stamp.nanosec = header.stamp.nanosec
+    msg.height = 1
+    msg.width = count
+    msg.fields = [
+        PointField(name=name, offset=k * out_dtype.itemsize, datatype=datatype, count=1)
+        for k, name in enumerate(names)]
+    msg.is_bigendian = False
+    msg.point_step = width * out_dtype.itemsize
+    msg.row_step = count * msg.point_step
+    msg.data = data
+    msg.is_dense = bool(np.isfinite(view).all())
+    return msg
+
+
+# --------------------------------------------------------------------------
+# Camera info
+# --------------------------------------------------------------------------
+
+def _frozen(values, shape, name):
+    matrix = np.array(values, dtype=np.float64)
+    if matrix.shape != shape:
+        raise ValueError(f'{name} must have shape {shape}, got {matrix.shape}')
+    bad = np.argwhere(~np.isfinite(matrix))
+    if bad.size:
+        index = ', '.join(str(i) for i in bad[0])
+        raise ValueError(f'{name}[{index}] is {matrix[tuple(bad[0])]}; '
+                         f'every entry of {name} must be finite')
+    matrix.flags.writeable = False
+    return matrix
+
+
+def _check_focal(matrix, name):
+    for axis, label in ((0, 'fx'), (1, 'fy')):
+        value = matrix[axis, axis]
+        if not value > 0.0:
+            raise ValueError(f'{name}[{axis}, {axis}] ({label}) is {value}; focal lengths '
+                             f'must be positive (an all-zero {name} means uncalibrated)')
+
+
+@dataclass(frozen=True, eq=False)
+class CameraModel:
+    """
+    A calibrated camera, as described by sensor_msgs/CameraInfo.
+
+    Built by `camera_model_from_info`; validated on construction.
+
+    Attributes
+    ----------
+    width, height : int
+        Image size in pixels.
+    distortion_model : str
+        'plumb_bob', 'rational_polynomial', 'equidistant', or any other name
+        when `D` is empty or zero (no distortion).
+    K : numpy.ndarray, shape (3, 3)
+        Intrinsic matrix of the raw (distorted) image, pixels.
+    D : numpy.ndarray, shape (k,)
+        Distortion coefficients of `distortion_model` (k may be 0).
+    R : numpy.ndarray, shape (3, 3)
+        Rectification rotation, a proper rotation matrix.
+    P : numpy.ndarray, shape (3, 4)
+        Projection matrix of the rectified image, pixels; ``P[0, 3]`` is
+        ``-fx * B`` for the right camera of a horizontal pair.
+
+    All arrays are read-only float64 copies.
+
+    """
+
+    width: int
+    height: int
+    distortion_model: str
+    K: np.ndarray
+    D: np.ndarray
+    R: np.ndarray
+    P: np.ndarray
+
+    def __post_init__(self):
+        """Validate and freeze the matrices; raise ValueError naming the problem."""
+        set_field = object.__setattr__
+        set_field(self, 'width', int(self.width))
+        set_field(self, 'height', int(self.height))
+        set_field(self, 'distortion_model', str(self.distortion_model))
+        set_field(self, 'K', _frozen(self.K, (3, 3), 'K'))
+        set_field(self, 'R', _frozen(self.R, (3, 3), 'R'))
+        set_field(self, 'P', _frozen(self.P, (3, 4), 'P'))
+        d = np.array(self.D, dtype=np.float64).reshape(-1)
+        set_field(self, 'D', _frozen(d, d.shape, 'D'))
+        if self.width < 0 or self.height < 0:
+            raise ValueError(f'image size {self.width}x{self.height} must not be negative')
+        _check_focal(self.K, 'K')
+        _check_focal(self.P, 'P')
+        if np.abs(self.K[2] - (0.0, 0.0, 1.0)).max() > _HOMOGENEOUS_ROW_TOLERANCE:
+            raise ValueError(f'K[2, :] must be [0, 0, 1], got {self.K[2].tolist()}')
+        if np.abs(self.P[2] - (0.0, 0.0, 1.0, 0.0)).max() > _HOMOGENEOUS_ROW_TOLERANCE:
+            raise ValueError(f'P[2, :] must be [0, 0, 1, 0], got {self.P[2].tolist()}')
+        skew_limit = _HOMOGENEOUS_ROW_TOLERANCE * self.P[0, 0]
+        if abs(self.P[0, 1]) > skew_limit or abs(self.P[1, 0]) > skew_limit:
+            raise ValueError(f'P must have no skew: P[0, 1] = {self.P[0, 1]}, '
+                             f'P[1, 0] = {self.P[1, 0]} (expected 0)')
+        orthogonality = np.abs(self.R @ self.R.T - np.eye(3)).max()
+        if orthogonality > _ROTATION_TOLERANCE or np.linalg.det(self.R) < 0.0:
+            raise ValueError(f'R must be a rotation matrix: |R R^T - I| = {orthogonality:.3g}, '
+                             f'det R = {np.linalg.det(self.R):.6g}')
+        lengths = _DISTORTION_LENGTHS.get(self.distortion_model)
+        if lengths is None:
+            if np.any(self.D != 0.0):
+                raise ValueError(
+                    f'distortion model {self.distortion_model!r} is not supported with '
+                    f'nonzero D {self.D.tolist()}; supported: '
+                    f'{", ".join(sorted(_DISTORTION_LENGTHS))}')
+        elif self.D.size not in (0,) + lengths:
+            raise ValueError(
+                f'distortion model {self.distortion_model!r} takes '
+                f'{" or ".join(str(n) for n in lengths)} coefficients, D has {self.D.size}')
+
+    def __eq__(self, other):
+        """Return whether both describe the same camera (all fields equal)."""
+        if not isinstance(other, CameraModel):
+            return NotImplemented
+        return (self.width == other.width and self.height == other.height
+                and self.distortion_model == other.distortion_model
+                and all(np.array_equal(a, b) for a, b in zip(
+                    (self.K, self.D, self.R, self.P), (other.K, other.D, other.R, other.P))))
+
+    def __hash__(self):
+        """Hash consistent with `__eq__`."""
+        return hash((self.width, self.height, self.distortion_model, self.K.tobytes(),
+                     self.D.tobytes(), self.R.tobytes(), self.P.tobytes()))
+
+    @property
+    def focal_length_px(self):
+        """Focal length fx of the rectified image, ``P[0, 0]``, pixels."""
+        return float(self.P[0, 0])
+
+    @property
+    def focal_length_y_px(self):
+        """Focal length fy of the rectified image, ``P[1, 1]``, pixels."""
+        return float(self.P[1, 1])
+
+    @property
+    def principal_point_px(self):
+        """Principal point (cx, cy) of the rectified image from P, shape (2,), pixels."""
+        return np.array([self.P[0, 2], self.P[1, 2]])
+
+    @property
+    def raw_focal_length_px(self):
+        """Focal length fx of the raw image, ``K[0, 0]``, pixels."""
+        return float(self.K[0, 0])
+
+    @property
+    def raw_principal_point_px(self):
+        """Principal point (cx, cy) of the raw image from K, shape (2,), pixels."""
+        return np.array([self.K[0, 2], self.K[1, 2]])
+
+    @property
+    def baseline_m(self):
+        """
+        Stereo baseline term Tx = -P[0, 3] / P[0, 0], metres.
+
+        The base length B for the right camera of a horizontal pair, 0 for
+        the left (or a monocular) camera.
+        """
+        return float(-self.P[0, 3] / self.P[0, 0])
+
+    @property
+    def baseline_y_m(self):
+        """Stereo baseline term Ty = -P[1, 3] / P[1, 1], metres (vertical pairs)."""
+        return float(-self.P[1, 3] / self.P[1, 1])
+
+    @property
+    def pixel_aspect_error(self):
+        """Relative mismatch ``|fy / fx - 1|`` of the rectified image (P)."""
+        return abs(self.P[1, 1] / self.P[0, 0] - 1.0)
+
+
+def camera_model_from_info(msg, max_pixel_aspect_error=1e-3):
+    """
+    Build a validated `CameraModel` from a sensor_msgs/CameraInfo.
+
+    An all-zero ``r`` (left unset by some drivers) is read as the identity.
+    Non-square rectified pixels (P's fx != fy) break the normal-stereo
+    formula, which uses one focal length for both image axes: they are
+    rejected beyond `max_pixel_aspect_error`. K may have non-square pixels;
+    rectification through P removes them.
+
+    Parameters
+    ----------
+    msg : sensor_msgs.msg.CameraInfo
+        Camera info; binning and region of interest must be trivial.
+    max_pixel_aspect_error : float
+        Largest accepted ``|P[1, 1] / P[0, 0] - 1|``; ``math.inf`` accepts
+        any.
+
+    Returns
+    -------
+    CameraModel
+        The camera.
+
+    Raises
+    ------
+    ValueError
+        Naming the problem: wrong number of entries in k, r or p; a
+        non-finite entry; a zero or negative focal length (an uncalibrated
+        camera publishes zeros); a bad last row of K or P; skew in P; R not
+        a rotation; an unsupported distortion model with nonzero D or a D of
+        the wrong length; non-square rectified pixels; binning or a region
+        of interest (not supported).
+
+    """
+    for name, size in (('k', 9), ('r', 9), ('p', 12)):
+        found = np.size(getattr(msg, name))
+        if found != size:
+            raise ValueError(f'CameraInfo.{name} has {found} entries; expected {size}')
+    if max(msg.binning_x, 1) != 1 or max(msg.binning_y, 1) != 1:
+        raise ValueError(f'CameraInfo binning {msg.binning_x}x{msg.binning_y} is not '
+                         f'supported (keypoints must be in full-resolution pixels)')
+    roi = msg.roi
+    full_roi = (roi.width in (0, msg.width) and roi.height in (0, msg.height))
+    if roi.x_offset or roi.y_offset or not full_roi:
+        raise ValueError(f'CameraInfo region of interest (x {roi.x_offset}, y {roi.y_offset}, '
+                         f'{roi.width}x{roi.height}) is not supported (keypoints must be '
+                         f'in full-image pixels)')
+    rotation = np.asarray(msg.r, dtype=np.float64).reshape(3, 3)
+    if not np.any(rotation):
+        rotation = np.eye(3)
+    model = CameraModel(
+        width=msg.width, height=msg.height, distortion_model=msg.distortion_model,
+        K=np.asarray(msg.k, dtype=np.float64).reshape(3, 3),
+        D=np.asarray(msg.d, dtype=np.float64),
+        R=rotation,
+        P=np.asarray(msg.p, dtype=np.float64).reshape(3, 4))
+    aspect = model.pixel_aspect_error
+    if not aspect <= max_pixel_aspect_error:
+        raise ValueError(
+            f'rectified pixels are not square: P[0, 0] (fx) = {model.P[0, 0]}, '
+            f'P[1, 1] (fy) = {model.P[1, 1]}, |fy / fx - 1| = {aspect:.3g} > '
+            f'{max_pixel_aspect_error:g}; the normal-stereo formula needs fx == fy')
+    return model
+
+
+def rectified_intrinsics(model):
+    """
+    Return the rectified-image intrinsics the geometry core needs.
+
+    Parameters
+    ----------
+    model : CameraModel
+        The camera.
+
+    Returns
+    -------
+    focal_length_px : float
+        ``P[0, 0]``, pixels (the core's ``d``).
+    principal_point_px : numpy.ndarray, shape (2,)
+        ``(P[0, 2], P[1, 2])``, pixels.
+
+    """
+    return model.focal_length_px, model.principal_point_px
+
+
+def rectify_points(uv, model):
+    """
+    Map raw (distorted) pixel coordinates into the rectified image.
+
+    Undistorts with K and D, rotates by R and projects with P: the inverse of
+    ``cv2.projectPoints`` followed by rectification. Uses
+    ``cv2.undistortPointsIter`` (iterated to a reprojection error below
+    1e-10 px, not OpenCV's default 5 iterations) for 'plumb_bob',
+    'rational_polynomial' and distortion-free models, and
+    ``cv2.fisheye.undistortPoints`` for 'equidistant'.
+
+    Parameters
+    ----------
+    uv : array_like, shape (N, 2)
+        Raw image coordinates (u, v), pixels.
+    model : CameraModel
+        The camera.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 2), float64
+        Rectified image coordinates (u, v), pixels (P's frame). Non-finite
+        input gives NaN.
+
+    Raises
+    ------
+    ValueError
+        If `uv` does not have shape (N, 2).
+
+    """
+    points = np.asarray(uv, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 2:
+        raise ValueError(f'uv must have shape (N, 2), got {points.shape}')
+    if points.shape[0] == 0:
+        return np.empty((0, 2))
+    src = np.ascontiguousarray(points).reshape(-1, 1, 2)
+    if model.distortion_model == 'equidistant':
+        distortion = model.D if model.D.size else np.zeros(4)
+        out = cv2.fisheye.undistortPoints(
+            src, model.K, distortion, R=model.R, P=model.P, criteria=_UNDISTORT_CRITERIA)
+    else:
+        distortion = model.D if model.D.size and np.any(model.D) else np.zeros(5)
+        out = cv2.undistortPointsIter(
+            src, model.K, distortion, model.R, model.P, _UNDISTORT_CRITERIA)
+    return out.reshape(-1, 2).astype(np.float64, copy=False)
