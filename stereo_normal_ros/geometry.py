@@ -55,6 +55,8 @@ _BLOCK_POINTS = 8192
 # as the cosine of the angle between the two vectors (1e-6 ~ 0.2 arcsec).
 DEFAULT_ORTHOGONALITY_TOLERANCE = 1e-6
 
+_ZERO2 = np.zeros(2)
+
 
 def _vector3(value, name):
     """Return ``value`` as a finite float64 3-vector or raise ``ValueError``."""
@@ -263,6 +265,18 @@ def _check_pair(uv_1, uv_2):
     return uv_1, uv_2
 
 
+def _principal_points(principal_point_1, principal_point_2):
+    """Validate the two principal points: finite 2-vectors."""
+    out = []
+    for value, name in ((principal_point_1, 'principal_point_1'),
+                        (principal_point_2, 'principal_point_2')):
+        array = np.asarray(value, dtype=np.float64)
+        if array.shape != (2,) or not np.all(np.isfinite(array)):
+            raise ValueError(f'{name} must be a finite 2-vector, got {np.asarray(value)!r}')
+        out.append(array)
+    return tuple(out)
+
+
 def _output(out, n, dtype, name, columns):
     """Return ``out`` checked, or a new (n, columns) or (n,) array."""
     shape = (n, columns) if columns else (n,)
@@ -273,24 +287,28 @@ def _output(out, n, dtype, name, columns):
     return out
 
 
-def _kernel_matrices(rig):
+def _kernel_matrices(rig, principal_point_1, principal_point_2):
     """
-    Return the two per-point linear maps the block kernel applies.
+    Return the two per-point affine maps the block kernel applies.
 
-    ``stage_1`` (4, 4) maps ``x = (p1, p2)`` to ``g = (s, δ_s, ε)`` with
-    ``s = p1 + p2``, ``δ_s = (p1 - p2) · e`` and ``ε = (p1 - p2) · e⊥``.
-    ``stage_2`` (4, 5) maps ``(s, δ, ε, 1)`` to the homogeneous point
-    ``(B r0 + (B/2) T s + r_Kcp δ, δ)``, i.e. (18) multiplied through by δ:
-    ``r_P = r_Kcp + (B / δ) (r0 + T p_cp)``.
+    ``stage_1`` (4, 5) maps the measured ``x = (q1, q2)`` (image coordinates
+    with principal points ``c1``, ``c2``, so ``p = q - c``) to
+    ``g = (s, δ_s, ε)`` with ``s = p1 + p2``, ``δ_s = (p1 - p2) · e`` and
+    ``ε = (p1 - p2) · e⊥``. ``stage_2`` (4, 5) maps ``(s, δ, ε, 1)`` to the
+    homogeneous point ``(B r0 + (B/2) T s + r_Kcp δ, δ)``, i.e. (18)
+    multiplied through by δ: ``r_P = r_Kcp + (B / δ) (r0 + T p_cp)``.
     """
     e = rig.epipolar_direction
     e_perp = rig.epipolar_normal
-    stage_1 = np.array([
+    stage_1 = np.zeros((4, 5))
+    stage_1[:, :4] = [
         [1.0, 0.0, 1.0, 0.0],
         [0.0, 1.0, 0.0, 1.0],
         [e[0], e[1], -e[0], -e[1]],
         [e_perp[0], e_perp[1], -e_perp[0], -e_perp[1]],
-    ])
+    ]
+    # The principal points, as a constant term: x - (c1, c2).
+    stage_1[:, 4] = -(stage_1[:, :4] @ np.concatenate([principal_point_1, principal_point_2]))
     stage_2 = np.zeros((4, 5))
     stage_2[:3, 0:2] = 0.5 * rig.baseline * rig.base_from_image   # (B/2) T s
     stage_2[:3, 2] = rig.midpoint                                 # r_Kcp δ
@@ -299,7 +317,8 @@ def _kernel_matrices(rig):
     return stage_1, stage_2
 
 
-def _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed):
+def _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed,
+                principal_points=(_ZERO2, _ZERO2)):
     """
     Evaluate (18) block by block into the given outputs.
 
@@ -308,7 +327,7 @@ def _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed):
     that stays in cache. ``disparity`` and ``epipolar_error`` may be None
     (not wanted); every row of the given outputs is written.
     """
-    stage_1, stage_2 = _kernel_matrices(rig)
+    stage_1, stage_2 = _kernel_matrices(rig, *principal_points)
     pairs = _adjacent_columns(uv_1, uv_2)
     n = uv_1.shape[0]
     block = min(_BLOCK_POINTS, max(n, 1))
@@ -376,7 +395,8 @@ def _adjacent_columns(uv_1, uv_2):
         uv_1, shape=(uv_1.shape[0], 4), strides=(uv_1.strides[0], item), writeable=False)
 
 
-def solution18(rig, uv_1, uv_2, *, dtype=np.float64, out=None):
+def solution18(rig, uv_1, uv_2, *, principal_point_1=_ZERO2, principal_point_2=_ZERO2,
+               dtype=np.float64, out=None):
     """
     Triangulate pairs by the paper's solution (18) with ``δ = |p1 - p2|``.
 
@@ -389,8 +409,12 @@ def solution18(rig, uv_1, uv_2, *, dtype=np.float64, out=None):
     rig : NormalStereoRig
         The rig constants.
     uv_1, uv_2 : array_like, shape (N, 2)
-        Image coordinates in camera 1 and camera 2, relative to each
-        camera's principal point, along ``(i, j)``; float32 or float64.
+        Image coordinates in camera 1 and camera 2 along ``(i, j)``, relative
+        to ``principal_point_1`` / ``principal_point_2``; float32 or float64.
+    principal_point_1, principal_point_2 : array_like, shape (2,), optional
+        Principal points subtracted from ``uv_1`` / ``uv_2`` (default 0: the
+        coordinates are already relative to them). Exact: folded into the
+        float64 arithmetic.
     dtype : numpy dtype, optional
         Output dtype (float64 by default; float32 to feed a PointCloud2).
         The arithmetic is float64 either way.
@@ -404,12 +428,14 @@ def solution18(rig, uv_1, uv_2, *, dtype=np.float64, out=None):
 
     """
     uv_1, uv_2 = _check_pair(uv_1, uv_2)
+    centres = _principal_points(principal_point_1, principal_point_2)
     points = _output(out, uv_1.shape[0], dtype, 'out', 3)
-    _run_blocks(rig, uv_1, uv_2, points, None, None, signed=False)
+    _run_blocks(rig, uv_1, uv_2, points, None, None, False, centres)
     return points
 
 
-def triangulate(rig, uv_1, uv_2, *, signed=True, dtype=np.float64, out=None):
+def triangulate(rig, uv_1, uv_2, *, signed=True, principal_point_1=_ZERO2,
+                principal_point_2=_ZERO2, dtype=np.float64, out=None):
     """
     Triangulate pairs by (18), with disparity, epipolar error and validity.
 
@@ -418,13 +444,15 @@ def triangulate(rig, uv_1, uv_2, *, signed=True, dtype=np.float64, out=None):
     rig : NormalStereoRig
         The rig constants.
     uv_1, uv_2 : array_like, shape (N, 2)
-        Image coordinates in camera 1 and camera 2, relative to each
-        camera's principal point, along ``(i, j)``; float32 or float64.
+        Image coordinates in camera 1 and camera 2 along ``(i, j)``, relative
+        to ``principal_point_1`` / ``principal_point_2``; float32 or float64.
     signed : bool, optional
         True (default): the signed epipolar-projected disparity
         ``δ_s = (p1 - p2) · e`` (maximum likelihood under isotropic pixel
         noise; ``δ_s <= 0`` is behind the rig or at infinity, invalid).
         False: the paper's ``δ = |p1 - p2|``.
+    principal_point_1, principal_point_2 : array_like, shape (2,), optional
+        Principal points subtracted from ``uv_1`` / ``uv_2`` (default 0).
     dtype : numpy dtype, optional
         dtype of ``points`` (float64 by default). Disparity and epipolar
         error are float64.
@@ -438,11 +466,12 @@ def triangulate(rig, uv_1, uv_2, *, signed=True, dtype=np.float64, out=None):
 
     """
     uv_1, uv_2 = _check_pair(uv_1, uv_2)
+    centres = _principal_points(principal_point_1, principal_point_2)
     n = uv_1.shape[0]
     points = _output(out, n, dtype, 'out', 3)
     disparity = np.empty(n)
     epipolar_error = np.empty(n)
-    _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed=signed)
+    _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed, centres)
     # A pair is valid when 0 < δ < inf and ε is finite: then all four inputs
     # were finite (e, e⊥ span the image plane) and the point is in front.
     valid = disparity > 0.0

@@ -331,3 +331,22 @@ def test_measurement_shapes_are_checked():
         project(rig, np.array([[0.0, 0.0, -1.0]]))
     with pytest.raises(ValueError, match='camera must be 1 or 2'):
         project(rig, np.array([[0.0, 0.0, 1.0]]), camera=3)
+
+
+def test_principal_points_are_subtracted_exactly():
+    rng = np.random.default_rng(11)
+    rig = random_rig(rng)
+    truth = points_in_front(rng, rig, 300)
+    c1, c2 = np.array([640.25, 359.5]), np.array([641.0, 358.75])
+    q1 = (project(rig, truth, camera=1) + c1).astype(np.float32)
+    q2 = (project(rig, truth, camera=2) + c2).astype(np.float32)
+    expected = triangulate(rig, q1.astype(np.float64) - c1, q2.astype(np.float64) - c2)
+    got = triangulate(rig, q1, q2, principal_point_1=c1, principal_point_2=c2)
+    np.testing.assert_allclose(got.points, expected.points, rtol=1e-12)
+    np.testing.assert_allclose(got.epipolar_error, expected.epipolar_error, atol=1e-9)
+    paper = solution18(rig, q1, q2, principal_point_1=c1, principal_point_2=c2)
+    np.testing.assert_allclose(
+        paper, solution18(rig, q1.astype(np.float64) - c1, q2.astype(np.float64) - c2),
+        rtol=1e-12)
+    with pytest.raises(ValueError, match='principal_point_2 must be a finite 2-vector'):
+        triangulate(rig, q1, q2, principal_point_2=[np.nan, 0.0])
