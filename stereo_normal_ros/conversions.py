@@ -450,7 +450,7 @@ def make_point_cloud(header, columns, field_names, dtype=np.float32):
 
     if values.dtype == out_dtype and values.flags.c_contiguous:
         data = array.array('B')
-        data.frombytes(memoryview(values).cast('B'))
+        data.frombytes(memoryview(values.reshape(-1)).cast('B'))
         view = values
     else:
         data = array.array('B', b'\0') * (count * width * out_dtype.itemsize)

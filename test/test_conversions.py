@@ -677,3 +677,10 @@ def test_module_imports_without_rclpy():
     code = ('import sys, stereo_normal_ros.conversions; '
             'sys.exit(sorted(m for m in sys.modules if m.startswith("rclpy")) != [])')
     assert subprocess.run([sys.executable, '-c', code], check=False).returncode == 0
+
+
+def test_make_point_cloud_with_no_points():
+    header = Header(frame_id='base_link')
+    for columns in (np.empty((0, 5), dtype=np.float32), np.empty((0, 5))):
+        msg = make_point_cloud(header, columns, ('x', 'y', 'z', 'disparity', 'epipolar_error'))
+        assert msg.width == 0 and len(msg.data) == 0 and msg.point_step == 20
