@@ -1,0 +1,152 @@
+# SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
+# SPDX-License-Identifier: Apache-2.0
+"""Run the real node and a test client over real rclpy (localhost DDS)."""
+
+import pathlib
+import threading
+import time
+
+import numpy as np
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, PointCloud2
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+from stereo_normal_ros.conversions import make_point_cloud
+from stereo_normal_ros.node import NODE_NAME, TriangulationNode
+import yaml
+
+CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'stereo_normal.yaml'
+FOCAL_PX = 700.0
+CENTRE_PX = (640.0, 360.0)
+
+
+def config_parameters(overrides=None):
+    """Return the default config's parameters as rclpy Parameters, with overrides."""
+    values = yaml.safe_load(CONFIG.read_text())[NODE_NAME]['ros__parameters']
+    flat = {}
+
+    def walk(prefix, node):
+        for key, value in node.items():
+            if isinstance(value, dict):
+                walk(f'{prefix}{key}.', value)
+            else:
+                flat[prefix + key] = value
+    walk('', values)
+    flat.update(overrides or {})
+    return [Parameter(k, value=v) for k, v in flat.items()]
+
+
+def camera_info(tx_m=0.0, focal=FOCAL_PX, centre=CENTRE_PX):
+    """Return a rectified CameraInfo (1280x720); ``tx_m`` is the baseline term."""
+    msg = CameraInfo(width=1280, height=720, distortion_model='plumb_bob')
+    msg.header.frame_id = 'camera'
+    msg.k = [focal, 0.0, centre[0], 0.0, focal, centre[1], 0.0, 0.0, 1.0]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg.p = [focal, 0.0, centre[0], -focal * tx_m, 0.0, focal, centre[1], 0.0,
+             0.0, 0.0, 1.0, 0.0]
+    msg.d = [0.0] * 5
+    return msg
+
+
+def pixels(points, position, centre=CENTRE_PX, focal=FOCAL_PX):
+    """Project base_link points into a default-config camera at ``position`` (u, v)."""
+    # Default config: camera z = +x, camera x = -y, camera y = -z of base_link.
+    rel = np.asarray(points, dtype=np.float64) - position
+    u = centre[0] + focal * (-rel[:, 1]) / rel[:, 0]
+    v = centre[1] + focal * (-rel[:, 2]) / rel[:, 0]
+    return np.stack([u, v], axis=1)
+
+
+def keypoint_cloud(uv_left, uv_right, stamp_ns=0, dtype=np.float32):
+    """Return a keypoint-pair PointCloud2."""
+    header = Header(frame_id='camera')
+    header.stamp.sec, header.stamp.nanosec = divmod(int(stamp_ns), 10 ** 9)
+    return make_point_cloud(header, np.hstack([uv_left, uv_right]),
+                            ('u_left', 'v_left', 'u_right', 'v_right'), dtype=dtype)
+
+
+class Harness:
+    """The node under test plus a client node, spun in a background thread."""
+
+    def __init__(self, overrides=None):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = TriangulationNode(context=self.context,
+                                      parameter_overrides=config_parameters(overrides))
+        self.client = rclpy.create_node('test_client', context=self.context)
+        self.received = []
+        self._lock = threading.Condition()
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.client.create_subscription(PointCloud2, 'points', self._on_points, reliable)
+        self.pairs_pub = self.client.create_publisher(PointCloud2, 'keypoint_pairs', reliable)
+        self.observations_pub = self.client.create_publisher(
+            PointCloud2, 'reference_observations', reliable)
+        self.info_pubs = {name: self.client.create_publisher(
+            CameraInfo, f'{name}/camera_info', 10) for name in ('left', 'right', 'top')}
+        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.client)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+
+    def _on_points(self, msg):
+        with self._lock:
+            self.received.append(msg)
+            self._lock.notify_all()
+
+    def wait_for(self, predicate, timeout=10.0):
+        """Wait until ``predicate()`` is true; return whether it became true."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.01)
+        return predicate()
+
+    def wait_for_subscribers(self, publisher, timeout=10.0):
+        """Wait until ``publisher`` is matched."""
+        assert self.wait_for(lambda: publisher.get_subscription_count() > 0, timeout)
+
+    def send_camera_info(self, infos=None, timeout=10.0):
+        """Publish camera info until the node has a rig (or ``timeout``)."""
+        infos = infos or {'left': camera_info(), 'right': camera_info(0.12),
+                          'top': camera_info()}
+        for name in infos:
+            self.wait_for_subscribers(self.info_pubs[name])
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for name, info in infos.items():
+                self.info_pubs[name].publish(info)
+            if self.wait_for(lambda: all(
+                    self.node._models.get(n) is not None for n in infos), 0.1):
+                return True
+        return False
+
+    def send_pairs(self, msg, expect=1, timeout=10.0):
+        """Publish one keypoint message; return the outputs that arrived after it."""
+        self.wait_for_subscribers(self.pairs_pub)
+        with self._lock:
+            before = len(self.received)
+        self.pairs_pub.publish(msg)
+        with self._lock:
+            self._lock.wait_for(lambda: len(self.received) >= before + expect, timeout)
+            return self.received[before:]
+
+    def call(self, service, timeout=10.0):
+        """Call a Trigger service of the node; return the response."""
+        client = self.client.create_client(Trigger, f'/{NODE_NAME}/{service}')
+        assert client.wait_for_service(timeout_sec=timeout)
+        future = client.call_async(Trigger.Request())
+        assert self.wait_for(future.done, timeout)
+        return future.result()
+
+    def close(self):
+        """Stop spinning and shut everything down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.client.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5.0)

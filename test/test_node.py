@@ -1,0 +1,240 @@
+# SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
+# SPDX-License-Identifier: Apache-2.0
+"""Integration tests: the real node over real rclpy on localhost DDS."""
+
+import json
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from ros_harness import camera_info, Harness, keypoint_cloud, pixels
+from sensor_msgs.msg import PointCloud2, PointField
+
+from stereo_normal_ros.conversions import read_keypoint_pairs
+from stereo_normal_ros.node import NODE_NAME, POINT_FIELDS
+
+LEFT = np.array([0.30, 0.06, 0.80])
+RIGHT = np.array([0.30, -0.06, 0.80])
+TOP = np.array([0.30, 0.0, 0.92])
+
+
+@pytest.fixture
+def harness():
+    h = Harness()
+    yield h
+    h.close()
+
+
+def scene(count=200, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.stack([rng.uniform(2.0, 15.0, count), rng.uniform(-3.0, 3.0, count),
+                     rng.uniform(0.0, 1.0, count)], axis=1)
+
+
+def read_points(msg):
+    names = [f.name for f in msg.fields]
+    assert names == list(POINT_FIELDS)
+    assert all(f.datatype == PointField.FLOAT32 for f in msg.fields)
+    return np.frombuffer(msg.data, dtype=np.float32).reshape(-1, len(POINT_FIELDS))
+
+
+def test_triangulates_a_frame_into_base_link(harness):
+    assert harness.send_camera_info()
+    truth = scene()
+    msg = keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT), stamp_ns=1234567890123)
+    [out] = harness.send_pairs(msg)
+    assert out.header.stamp.sec == 1234 and out.header.stamp.nanosec == 567890123
+    assert out.header.frame_id == 'base_link'
+    assert out.height == 1 and out.width == len(truth) and out.is_dense
+    points = read_points(out)
+    np.testing.assert_allclose(points[:, :3], truth, rtol=2e-5, atol=2e-5)
+    np.testing.assert_allclose(points[:, 3], 0.12 * 700.0 / (truth[:, 0] - 0.30), rtol=1e-5)
+    np.testing.assert_allclose(points[:, 4], 0.0, atol=1e-3)
+
+
+def test_invalid_pairs_are_nan_or_dropped_and_counted(harness):
+    assert harness.send_camera_info()
+    truth = scene(4)
+    uv_left, uv_right = pixels(truth, LEFT), pixels(truth, RIGHT)
+    uv_right[0, 1] += 5.0                        # 5 px off the epipolar line
+    uv_left[1, 0], uv_right[1, 0] = 100.0, 200.0  # negative disparity: behind the rig
+    uv_left[2, 0] = np.nan
+    [out] = harness.send_pairs(keypoint_cloud(uv_left, uv_right))
+    points = read_points(out)
+    assert not out.is_dense
+    assert np.isnan(points[:3, :3]).all() and np.isfinite(points[3]).all()
+    assert points[0, 4] == pytest.approx(-5.0, abs=1e-3)   # the reason stays visible
+    counts = harness.node.counts()
+    assert counts['invalid_pairs.epipolar_error'] == 1
+    assert counts['invalid_pairs.non_positive_disparity'] == 1
+    assert counts['invalid_pairs.non_finite'] == 1
+    assert harness.node.set_parameters([Parameter('drop_invalid', value=True)])[0].successful
+    [out] = harness.send_pairs(keypoint_cloud(uv_left, uv_right))
+    assert out.width == 1 and out.is_dense
+    np.testing.assert_allclose(read_points(out)[0, :3], truth[3], rtol=1e-5)
+
+
+def test_pairs_before_camera_info_are_counted_and_the_node_recovers(harness):
+    truth = scene(10)
+    msg = keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT))
+    assert harness.send_pairs(msg, timeout=1.0) == []
+    assert harness.node.counts()['dropped.no_rig'] == 1
+    assert harness.send_camera_info()
+    [out] = harness.send_pairs(msg)
+    np.testing.assert_allclose(read_points(out)[:, :3], truth, rtol=2e-5, atol=2e-4)
+
+
+def _bad_clouds():
+    truth = scene(5)
+    good = keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT))
+    missing = keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT))
+    missing.fields = missing.fields[:3]
+    wrong_type = keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT))
+    wrong_type.fields[1].datatype = PointField.UINT32
+    short = keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT))
+    short.row_step -= 4
+    truncated = keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT))
+    truncated.data = truncated.data[:-16]
+    big = keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT))
+    big.is_bigendian = True
+    return good, [('missing_field', missing), ('bad_datatype', wrong_type),
+                  ('bad_layout', short), ('bad_layout', truncated), ('big_endian', big)]
+
+
+def test_bad_clouds_are_dropped_with_a_reason_and_the_node_keeps_running(harness):
+    assert harness.send_camera_info()
+    good, bad = _bad_clouds()
+    for reason, msg in bad:
+        before = harness.node.counts().get(f'dropped.{reason}', 0)
+        assert harness.send_pairs(msg, timeout=0.5) == []
+        assert harness.node.counts()[f'dropped.{reason}'] == before + 1, reason
+    [out] = harness.send_pairs(good)
+    assert out.width == 5
+    # An empty frame is answered by an empty cloud with the same stamp.
+    empty = keypoint_cloud(np.empty((0, 2)), np.empty((0, 2)), stamp_ns=42)
+    [out] = harness.send_pairs(empty)
+    assert out.width == 0 and out.header.stamp.nanosec == 42
+
+
+def test_bad_camera_info_and_a_non_normal_pair_publish_nothing_wrong(harness):
+    zero = camera_info(focal=0.0)
+    assert not harness.send_camera_info({'left': zero}, timeout=1.0)
+    assert harness.node.counts()['dropped.bad_camera_info'] >= 1
+    assert harness.node._pair is None
+    # Focal lengths differ by 5 %: not a normal pair.
+    assert harness.send_camera_info({'left': camera_info(), 'right': camera_info(
+        0.12, focal=735.0)})
+    assert harness.node._pair is None
+    assert 'not a normal pair: focal lengths differ' in harness.node._rig_status
+    truth = scene(5)
+    assert harness.send_pairs(keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT)),
+                              timeout=1.0) == []
+    assert harness.node.counts()['dropped.no_rig'] == 1
+
+
+def test_an_update_that_breaks_the_normal_condition_is_rejected(harness):
+    assert harness.send_camera_info()
+    [result] = harness.node.set_parameters(
+        [Parameter('cameras.right.position', value=[0.4, -0.06, 0.8])])
+    assert not result.successful
+    assert 'not a normal stereo rig' in result.reason
+    assert list(harness.node.get_parameter('cameras.right.position').value) == list(RIGHT)
+    truth = scene(20)
+    [out] = harness.send_pairs(keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT)))
+    np.testing.assert_allclose(read_points(out)[:, :3], truth, rtol=2e-5, atol=2e-4)
+    # A valid update is applied: a 1 px principal-point correction moves the points.
+    [result] = harness.node.set_parameters(
+        [Parameter('cameras.left.principal_point_correction', value=[1.0, 0.0])])
+    assert result.successful
+    [out] = harness.send_pairs(keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT)))
+    assert not np.allclose(read_points(out)[:, :3], truth, rtol=1e-3)
+
+
+def _observation_cloud(marks, offset_top):
+    from stereo_normal_ros.conversions import make_point_cloud
+    from std_msgs.msg import Header
+    columns = np.hstack([pixels(marks, LEFT), pixels(marks, RIGHT),
+                         pixels(marks, TOP) + offset_top])
+    return make_point_cloud(Header(), columns, ('u_left', 'v_left', 'u_right', 'v_right',
+                                                'u_top', 'v_top'))
+
+
+def test_correction_service_recovers_the_top_camera_offset(harness):
+    assert harness.send_camera_info()
+    response = harness.call('correct_principal_points')
+    assert not response.success and 'no reference observations' in response.message
+    rng = np.random.default_rng(3)
+    marks = np.stack([rng.uniform(3.0, 10.0, 30), rng.uniform(-2.0, 2.0, 30),
+                      rng.uniform(0.0, 1.5, 30)], axis=1)
+    offset = np.array([3.0, -2.0])
+    harness.wait_for_subscribers(harness.observations_pub)
+    harness.observations_pub.publish(_observation_cloud(marks, offset))
+    assert harness.wait_for(lambda: harness.node._stored_observations().shape[0] == 30)
+    response = harness.call('correct_principal_points')
+    assert response.success, response.message
+    summary, report = response.message.split('\n', 1)
+    report = json.loads(report)
+    assert 'corrected the principal points of 3 cameras from 30 marks' in summary
+    np.testing.assert_allclose(report['corrections']['top'], offset, atol=1e-3)
+    np.testing.assert_allclose(report['corrections']['left'], 0.0, atol=1e-3)
+    np.testing.assert_allclose(report['corrections']['right'], 0.0, atol=1e-3)
+    applied = harness.node.get_parameter('cameras.top.principal_point_correction').value
+    np.testing.assert_allclose(applied, offset, atol=1e-3)
+    assert harness.call('clear_observations').message == 'cleared 30 reference marks'
+    assert harness.node._stored_observations().shape[0] == 0
+
+
+def test_graph_shows_the_interface_like_ros2_topic_and_node_info(harness):
+    client = harness.client
+    assert harness.wait_for(lambda: NODE_NAME in client.get_node_names())
+    topics = dict(client.get_topic_names_and_types())
+    assert topics['/points'] == ['sensor_msgs/msg/PointCloud2']
+    assert topics['/keypoint_pairs'] == ['sensor_msgs/msg/PointCloud2']
+    assert topics['/left/camera_info'] == ['sensor_msgs/msg/CameraInfo']
+    assert topics['/top/camera_info'] == ['sensor_msgs/msg/CameraInfo']
+    assert topics['/diagnostics'] == ['diagnostic_msgs/msg/DiagnosticArray']
+    [info_sub] = [e for e in client.get_subscriptions_info_by_topic('/left/camera_info')
+                  if e.node_name == NODE_NAME]
+    assert info_sub.qos_profile.reliability.name == 'BEST_EFFORT'     # REP-2003
+    [pairs_sub] = [e for e in client.get_subscriptions_info_by_topic('/keypoint_pairs')
+                   if e.node_name == NODE_NAME]
+    assert pairs_sub.qos_profile.reliability.name == 'RELIABLE'
+    assert pairs_sub.qos_profile.durability.name == 'VOLATILE'
+    [points_pub] = client.get_publishers_info_by_topic('/points')
+    assert points_pub.node_name == NODE_NAME
+    assert points_pub.qos_profile.reliability.name == 'RELIABLE'
+    services = dict(client.get_service_names_and_types_by_node(NODE_NAME, '/'))
+    assert services[f'/{NODE_NAME}/correct_principal_points'] == ['std_srvs/srv/Trigger']
+    assert services[f'/{NODE_NAME}/clear_observations'] == ['std_srvs/srv/Trigger']
+
+
+def test_diagnostics_carry_the_counts(harness):
+    from diagnostic_msgs.msg import DiagnosticArray
+    arrived = []
+    harness.client.create_subscription(DiagnosticArray, '/diagnostics', arrived.append, 10)
+    assert harness.send_camera_info()
+    good, bad = _bad_clouds()
+    harness.send_pairs(bad[0][1], timeout=0.5)
+    harness.send_pairs(good)
+
+    def latest():
+        for array in reversed(arrived):
+            values = {kv.key: kv.value for kv in array.status[0].values}
+            if values.get('messages_published') == '1':
+                return values
+        return None
+    assert harness.wait_for(lambda: latest() is not None, timeout=5.0)
+    values = latest()
+    assert values['rig_ready'] == 'true'
+    assert values['messages_received'] == '2'
+    assert values['dropped.missing_field'] == '1'
+
+
+def test_float64_and_extra_fields_are_read(harness):
+    assert harness.send_camera_info()
+    truth = scene(7)
+    msg = keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT), dtype=np.float64)
+    assert read_keypoint_pairs(msg)[0].dtype == np.float64
+    [out] = harness.send_pairs(msg)
+    np.testing.assert_allclose(read_points(out)[:, :3], truth, rtol=1e-6)
+    assert isinstance(out, PointCloud2)
