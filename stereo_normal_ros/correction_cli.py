@@ -1,0 +1,518 @@
+# SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
+# SPDX-License-Identifier: Apache-2.0
+"""
+Commands ``correct-principal-points`` and ``simulate-correction``.
+
+The observation file (YAML)::
+
+    units: mm            # free text, echoed in the report
+    model: plate         # or digital; --model overrides
+    cameras:             # name -> principal point (and anchor, digital)
+      cam1: {principal_point: [X0, Y0]}
+      cam2: {principal_point: [X0, Y0], anchor: [ax, ay]}
+    marks:
+      - id: 1
+        reference: [X, Y]                    # optional
+        observations: {cam1: [x, y], cam2: [x, y]}
+    truth: ...           # optional, written by simulate-correction, ignored
+
+Every user mistake raises ``ValueError`` naming the file and the problem;
+the dispatcher in ``__main__`` prints it as one ``error:`` line.
+"""
+
+from dataclasses import dataclass
+import json
+import math
+import numbers
+import textwrap
+
+import numpy as np
+from stereo_normal_ros.correction import correct_principal_points, MODELS
+from stereo_normal_ros.correction_sim import simulate_rig
+import yaml
+
+_TOP_KEYS = ('units', 'model', 'cameras', 'marks', 'truth')
+_CAMERA_KEYS = ('principal_point', 'anchor')
+_MARK_KEYS = ('id', 'reference', 'observations')
+_DEFAULT_ITERATIONS = 5
+
+
+@dataclass(frozen=True)
+class ObservationSet:
+    """
+    A validated observation file, as arrays.
+
+    Attributes
+    ----------
+    source : str
+        The file name (for messages).
+    units : str or None
+    model : str or None
+        As given in the file.
+    camera_names : tuple of str, length n
+    principal_points : numpy.ndarray, shape (n, 2)
+    anchors : numpy.ndarray, shape (n, 2), or None
+        None unless every camera has an anchor.
+    cameras_without_anchor : tuple of str
+    mark_ids : tuple, length M
+    observations : numpy.ndarray, shape (M, n, 2)
+        NaN where a camera did not see a mark.
+    references : numpy.ndarray, shape (M, 2), or None
+        None when no mark has a reference; NaN rows for marks without one.
+
+    """
+
+    source: str
+    units: object
+    model: object
+    camera_names: tuple
+    principal_points: np.ndarray
+    anchors: object
+    cameras_without_anchor: tuple
+    mark_ids: tuple
+    observations: np.ndarray
+    references: object
+
+
+def _pair(value, where, source):
+    """Return a finite 2-vector from a YAML value, else raise ValueError."""
+    if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(
+            isinstance(v, numbers.Real) and not isinstance(v, bool) for v in value):
+        raise ValueError(f'{source}: {where} must be a pair of numbers [x, y], got {value!r}')
+    pair = [float(v) for v in value]
+    if not all(math.isfinite(v) for v in pair):
+        raise ValueError(f'{source}: {where} contains a non-finite number: {value!r}')
+    return pair
+
+
+def _mapping(value, where, source):
+    if not isinstance(value, dict):
+        kind = type(value).__name__ if value is not None else 'nothing'
+        raise ValueError(f'{source}: {where} must be a mapping, got {kind}')
+    return value
+
+
+def _unknown_keys(mapping, allowed, where, source):
+    unknown = [str(k) for k in mapping if k not in allowed]
+    if unknown:
+        raise ValueError(f'{source}: {where} has unknown key(s) {", ".join(unknown)} '
+                         f'(allowed: {", ".join(allowed)})')
+
+
+def parse_observations(document, source='<document>'):
+    """
+    Validate a parsed observation document and return it as arrays.
+
+    Parameters
+    ----------
+    document : object
+        The YAML document (a mapping, see the module docstring).
+    source : str
+        Name used in error messages.
+
+    Returns
+    -------
+    ObservationSet
+
+    Raises
+    ------
+    ValueError
+        Naming ``source`` and the problem: wrong structure, unknown keys, a
+        non-numeric or non-finite number, no cameras or marks, duplicate mark
+        ids, observations naming an unknown camera.
+
+    """
+    document = _mapping(document, 'the document', source)
+    _unknown_keys(document, _TOP_KEYS, 'the document', source)
+    units = document.get('units')
+    if units is not None and not isinstance(units, (str, numbers.Real)):
+        raise ValueError(f'{source}: units must be text, got {units!r}')
+    model = document.get('model')
+    if model is not None and model not in MODELS:
+        raise ValueError(f'{source}: model must be one of {", ".join(MODELS)}, got {model!r}')
+    cameras = _mapping(document.get('cameras'), 'cameras', source)
+    if not cameras:
+        raise ValueError(f'{source}: cameras is empty')
+    names, principal_points, anchors, without = [], [], [], []
+    for name, entry in cameras.items():
+        where = f'camera {name!r}'
+        entry = _mapping(entry, where, source)
+        _unknown_keys(entry, _CAMERA_KEYS, where, source)
+        if 'principal_point' not in entry:
+            raise ValueError(f'{source}: {where} has no principal_point')
+        names.append(str(name))
+        principal_points.append(_pair(entry['principal_point'], f'{where} principal_point',
+                                      source))
+        if 'anchor' in entry:
+            anchors.append(_pair(entry['anchor'], f'{where} anchor', source))
+        else:
+            without.append(str(name))
+    if len(set(names)) != len(names):
+        raise ValueError(f'{source}: camera names must be unique, got {names}')
+    index = {name: j for j, name in enumerate(names)}
+
+    marks = document.get('marks')
+    if not isinstance(marks, list) or not marks:
+        raise ValueError(f'{source}: marks must be a non-empty list')
+    observations = np.full((len(marks), len(names), 2), np.nan)
+    references = np.full((len(marks), 2), np.nan)
+    ids = []
+    for m, mark in enumerate(marks):
+        where = f'marks[{m}]'
+        mark = _mapping(mark, where, source)
+        _unknown_keys(mark, _MARK_KEYS, where, source)
+        if 'id' not in mark:
+            raise ValueError(f'{source}: {where} has no id')
+        mark_id = mark['id']
+        if not isinstance(mark_id, (str, numbers.Integral)) or isinstance(mark_id, bool):
+            raise ValueError(f'{source}: {where} id must be an integer or text, '
+                             f'got {mark_id!r}')
+        where = f'mark {mark_id!r}'
+        ids.append(mark_id)
+        if mark.get('reference') is not None:
+            references[m] = _pair(mark['reference'], f'{where} reference', source)
+        seen = _mapping(mark.get('observations'), f'{where} observations', source)
+        for camera, value in seen.items():
+            if camera not in index:
+                raise ValueError(f'{source}: {where} observations name an unknown camera '
+                                 f'{camera!r} (cameras: {", ".join(names)})')
+            observations[m, index[camera]] = _pair(value, f'{where} observation of '
+                                                   f'{camera}', source)
+    if len(set(ids)) != len(ids):
+        duplicates = sorted({str(i) for i in ids if ids.count(i) > 1})
+        raise ValueError(f'{source}: mark ids must be unique, repeated: {", ".join(duplicates)}')
+    return ObservationSet(
+        source=source, units=None if units is None else str(units), model=model,
+        camera_names=tuple(names), principal_points=np.array(principal_points),
+        anchors=np.array(anchors) if not without else None,
+        cameras_without_anchor=tuple(without), mark_ids=tuple(ids),
+        observations=observations,
+        references=references if np.isfinite(references).any() else None)
+
+
+def read_observations(path):
+    """
+    Read and validate an observation file.
+
+    Parameters
+    ----------
+    path : str
+        The YAML file.
+
+    Returns
+    -------
+    ObservationSet
+
+    Raises
+    ------
+    OSError
+        If the file cannot be read.
+    ValueError
+        If it is not valid YAML or not a valid observation file.
+
+    """
+    with open(path, encoding='utf-8') as stream:
+        text = stream.read()
+    try:
+        document = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ValueError(f'{path}: invalid YAML{where}: {problem}') from None
+    return parse_observations(document, source=str(path))
+
+
+def run_correction(observation_set, *, model=None, iterations=_DEFAULT_ITERATIONS):
+    """
+    Run the correction on a validated observation set.
+
+    Parameters
+    ----------
+    observation_set : ObservationSet
+        From :func:`read_observations` or :func:`parse_observations`.
+    model : {'plate', 'digital'}, optional
+        Overrides the file's model.
+    iterations : int
+        Maximum Gauss-Newton iterations.
+
+    Returns
+    -------
+    tuple of (CorrectionResult, str)
+        The result and the model used.
+
+    Raises
+    ------
+    ValueError
+        Naming the file: no model, digital cameras without anchor, or any
+        problem the solver reports.
+
+    """
+    source = observation_set.source
+    model = model or observation_set.model
+    if model is None:
+        raise ValueError(f'{source}: no model: put "model: plate" or "model: digital" in '
+                         'the file or pass --model')
+    anchors = None
+    if model == 'digital':
+        if observation_set.anchors is None:
+            missing = ', '.join(observation_set.cameras_without_anchor)
+            raise ValueError(f'{source}: the digital model needs an anchor for every '
+                             f'camera; missing for {missing}')
+        anchors = observation_set.anchors
+    try:
+        result = correct_principal_points(
+            observation_set.observations, observation_set.principal_points,
+            anchors=anchors, model=model, iterations=iterations,
+            camera_names=observation_set.camera_names,
+            references=observation_set.references, mark_ids=observation_set.mark_ids)
+    except ValueError as exc:
+        raise ValueError(f'{source}: {exc}') from None
+    return result, model
+
+
+def _gauge_note(model):
+    layout = ('the principal points (fiducial crosses plus corrections)' if model == 'plate'
+              else 'the camera anchors')
+    return textwrap.fill(
+        'Not determined by concurrency (the gauge, fixed to zero above): a common shift '
+        'of all principal points in x and in y, and a common scaling of the layout of '
+        f'{layout} about its centroid. The corrections are the minimum-norm solution '
+        'orthogonal to these three directions; fix them by other means if needed (known '
+        'reference coordinates absorb them, as in the verification below).', width=88)
+
+
+def format_report(result, units=None, truth=None):
+    """
+    Return the printed report of a correction.
+
+    Parameters
+    ----------
+    result : CorrectionResult
+        From :func:`correct_principal_points`.
+    units : str, optional
+        Echoed in the header.
+    truth : numpy.ndarray, shape (n, 2), optional
+        True corrections' observable part, printed beside the recovered ones.
+
+    Returns
+    -------
+    str
+
+    """
+    n = len(result.camera_names)
+    lines = [f'Principal-point correction, {result.model} model: {n} cameras, '
+             f'{len(result.mark_ids)} marks, {result.n_residuals} concurrency residuals'
+             + (f' (units: {units})' if units else '')]
+    if result.iterations == 0:
+        lines.append('Solution: one-step linearised least squares (no Gauss-Newton '
+                     'iterations)')
+    else:
+        state = 'converged' if result.converged else 'not converged'
+        lines.append(f'Solution: one-step linearised least squares + {result.iterations} '
+                     f'Gauss-Newton iteration(s), {state}')
+    lines.append('')
+    width = max(6, max(len(name) for name in result.camera_names))
+    header = f'{"camera":<{width}}  {"alpha":>10}  {"beta":>10}'
+    if truth is not None:
+        header += f'  {"true alpha":>10}  {"true beta":>10}  {"error":>9}'
+    header += '   principal point -> corrected'
+    lines.append(header)
+    for j, name in enumerate(result.camera_names):
+        alpha, beta = result.corrections[j]
+        row = f'{name:<{width}}  {alpha:+10.5f}  {beta:+10.5f}'
+        if truth is not None:
+            error = float(np.hypot(*(result.corrections[j] - truth[j])))
+            row += f'  {truth[j, 0]:+10.5f}  {truth[j, 1]:+10.5f}  {error:9.2e}'
+        (x0, y0), (x1, y1) = result.principal_points[j], result.corrected_principal_points[j]
+        row += f'   ({x0:.4f}, {y0:.4f}) -> ({x1:.4f}, {y1:.4f})'
+        lines.append(row)
+    if truth is not None:
+        lines.append('(true: the simulated corrections projected orthogonally to the gauge)')
+    lines.append('')
+    lines.append(_gauge_note(result.model))
+    lines.append(
+        f'Conditioning: rank {result.rank} of {2 * n - 3} observable ({2 * n} unknowns); '
+        f'observable singular values {result.observable_singular_values[0]:.3g} .. '
+        f'{result.smallest_observable_singular_value:.3g}, condition number '
+        f'{result.condition_number:.3g}; gauge singular values (noise floor) '
+        f'{result.gauge_singular_values[0]:.2g}')
+    lines.append(f'Cost sum D^2: before {result.cost_before:.4g}, after {result.cost_after:.4g}')
+    verification = result.verification
+    if verification is not None:
+        lines.append('')
+        lines.append(f'Verification ({verification.mark_indices.size} reference marks: mean '
+                     'of pairwise line intersections, similarity fit to the references):')
+        lines.append(f'{"mark":>6}  {"dX before":>10}  {"dY before":>10}  {"dX after":>10}  '
+                     f'{"dY after":>10}  near base line of')
+        for row, index in enumerate(verification.mark_indices):
+            before, after = verification.deviations_before[row], verification.deviations_after[row]
+            pairs = ', '.join(f'{a}-{b}' for a, b in result.near_base_line_pairs[index])
+            lines.append(f'{str(result.mark_ids[index]):>6}  {before[0]:+10.4f}  '
+                         f'{before[1]:+10.4f}  {after[0]:+10.4f}  {after[1]:+10.4f}  '
+                         f'{pairs or "-"}')
+        ratio = verification.delta_r_before / max(verification.delta_r_after, 1e-300)
+        lines.append(f'delta_r: before {verification.delta_r_before:.4g}, after '
+                     f'{verification.delta_r_after:.4g} (all {verification.mark_indices.size} '
+                     f'marks, {ratio:.3g}x smaller)')
+        far = int(np.count_nonzero(~verification.near_base_line))
+        if verification.delta_r_far_before is not None:
+            lines.append(f'delta_r: before {verification.delta_r_far_before:.4g}, after '
+                         f'{verification.delta_r_far_after:.4g} ({far} marks far from every '
+                         'base line)')
+        lines.append('(deviations and delta_r in the unit of the common plane frame)')
+    return '\n'.join(lines)
+
+
+def _check_iterations(value):
+    if value < 0:
+        raise ValueError(f'--iterations must be >= 0, got {value}')
+
+
+def _correct_command(args):
+    _check_iterations(args.iterations)
+    observation_set = read_observations(args.file)
+    result, _ = run_correction(observation_set, model=args.model, iterations=args.iterations)
+    if args.json:
+        print(json.dumps(result.to_dict(units=observation_set.units), allow_nan=False))
+    else:
+        print(format_report(result, units=observation_set.units))
+    return 0
+
+
+def simulation_document(rig):
+    """
+    Return a simulated rig as an observation document (with a ``truth:`` block).
+
+    Parameters
+    ----------
+    rig : SimulatedRig
+        From :func:`simulate_rig` or :func:`source_like_rig`.
+
+    Returns
+    -------
+    dict
+        Ready for ``yaml.safe_dump``; plain Python numbers only.
+
+    """
+    cameras = {}
+    for j, name in enumerate(rig.camera_names):
+        entry = {'principal_point': rig.principal_points[j].tolist()}
+        if rig.anchors is not None:
+            entry['anchor'] = rig.anchors[j].tolist()
+        cameras[name] = entry
+    marks = []
+    for m, mark_id in enumerate(rig.mark_ids):
+        seen = {name: rig.observations[m, j].tolist()
+                for j, name in enumerate(rig.camera_names)
+                if np.all(np.isfinite(rig.observations[m, j]))}
+        marks.append({'id': mark_id, 'reference': rig.references[m].tolist(),
+                      'observations': seen})
+    observable = rig.observable_truth()
+    truth = {
+        'corrections': {name: rig.true_corrections[j].tolist()
+                        for j, name in enumerate(rig.camera_names)},
+        'observable_corrections': {name: observable[j].tolist()
+                                   for j, name in enumerate(rig.camera_names)},
+        'noise': rig.noise,
+        'camera_centres': rig.camera_centres.tolist(),
+        'marks': rig.marks.tolist(),
+    }
+    return {'units': rig.units, 'model': rig.model, 'cameras': cameras, 'marks': marks,
+            'truth': truth}
+
+
+def _simulate_command(args):
+    _check_iterations(args.iterations)
+    if args.cameras < 3:
+        raise ValueError(f'--cameras must be >= 3 for the correction, got {args.cameras}')
+    if args.marks < 1:
+        raise ValueError(f'--marks must be >= 1, got {args.marks}')
+    if args.noise is not None and not (math.isfinite(args.noise) and args.noise >= 0):
+        raise ValueError(f'--noise must be a finite number >= 0, got {args.noise}')
+    if not (math.isfinite(args.depth_spread) and args.depth_spread >= 0):
+        raise ValueError(f'--depth-spread must be a finite number >= 0, got '
+                         f'{args.depth_spread}')
+    rig = simulate_rig(args.cameras, args.marks, model=args.model, noise=args.noise,
+                       depth_spread=args.depth_spread, seed=args.seed)
+    document = simulation_document(rig)
+    source = '<simulation>'
+    if args.write:
+        with open(args.write, 'w', encoding='utf-8') as stream:
+            yaml.safe_dump(document, stream, sort_keys=False, default_flow_style=None)
+        observation_set = read_observations(args.write)
+        source = args.write
+    else:
+        observation_set = parse_observations(document, source=source)
+    result, _ = run_correction(observation_set, iterations=args.iterations)
+    truth = rig.observable_truth()
+    if args.json:
+        out = result.to_dict(units=rig.units)
+        out['truth'] = {
+            'corrections': document['truth']['corrections'],
+            'observable_corrections': document['truth']['observable_corrections'],
+            'noise': rig.noise}
+        print(json.dumps(out, allow_nan=False))
+        return 0
+    print(f'Simulated rig: {rig.model} model, {args.cameras} cameras, {args.marks} marks, '
+          f'noise {rig.noise:g}, depth spread {args.depth_spread:g}, seed {args.seed}'
+          + (f'; written to {source}' if args.write else ''))
+    print(format_report(result, units=rig.units, truth=truth))
+    return 0
+
+
+def register(subparsers):
+    """
+    Add ``correct-principal-points`` and ``simulate-correction`` to ``subparsers``.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        From ``ArgumentParser.add_subparsers``.
+
+    """
+    correct = subparsers.add_parser(
+        'correct-principal-points',
+        help='principal-point corrections of a rig of >= 3 cameras from marks',
+        description="Find principal-point corrections that make every mark's lines "
+                    'concurrent (Kozubsky & Ngo 1968, all camera triples, gauge fixed), '
+                    'and verify them against reference coordinates if given.')
+    correct.add_argument('file', metavar='FILE', help='YAML observation file')
+    correct.add_argument('--model', choices=MODELS, help="overrides the file's model")
+    correct.add_argument('--iterations', type=int, default=_DEFAULT_ITERATIONS,
+                         metavar='K', help='maximum Gauss-Newton iterations after the '
+                         f'one-step solution (default {_DEFAULT_ITERATIONS}; 0: the '
+                         "source's one-step solution)")
+    correct.add_argument('--json', action='store_true', help='print the result as JSON')
+    correct.set_defaults(func=_correct_command)
+
+    simulate = subparsers.add_parser(
+        'simulate-correction',
+        help='simulate a rig and run the principal-point correction on it',
+        description='Generate a rig with known principal-point errors, optionally write '
+                    'it as an observation file (truth in a separate truth: block), run '
+                    "the correction and compare with the truth's observable part.")
+    simulate.add_argument('--cameras', type=int, default=4, metavar='N',
+                          help='number of cameras (default 4)')
+    simulate.add_argument('--marks', type=int, default=14, metavar='M',
+                          help='number of marks (default 14)')
+    simulate.add_argument('--noise', type=float, default=None, metavar='S',
+                          help='noise std of the offsets (default 0.001 mm plate, '
+                          '0.05 px digital)')
+    simulate.add_argument('--seed', type=int, default=0, metavar='K', help='random seed')
+    simulate.add_argument('--model', choices=MODELS, default='plate',
+                          help='line model (default plate)')
+    simulate.add_argument('--depth-spread', type=float, default=0.0, metavar='D',
+                          help='marks spread below the plane by up to D plane units '
+                          '(default 0: all in the plane)')
+    simulate.add_argument('--iterations', type=int, default=_DEFAULT_ITERATIONS, metavar='K',
+                          help=f'maximum Gauss-Newton iterations (default '
+                          f'{_DEFAULT_ITERATIONS})')
+    simulate.add_argument('--write', metavar='FILE',
+                          help='also write the rig as an observation file')
+    simulate.add_argument('--json', action='store_true', help='print the result as JSON')
+    simulate.set_defaults(func=_simulate_command)
+
+
+__all__ = ('ObservationSet', 'format_report', 'parse_observations',
+           'read_observations', 'register', 'run_correction', 'simulation_document')
