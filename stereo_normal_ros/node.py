@@ -321,15 +321,24 @@ class TriangulationNode(Node):
         self._counts['observation_messages_received'] += 1
 
     def _load_observations_file(self, path):
-        from stereo_normal_ros.correction_cli import load_observation_file
+        """Add the marks of an observation file (correct-principal-points format)."""
+        from stereo_normal_ros.correction_cli import read_observations
         try:
-            loaded = load_observation_file(path)
-            absolute = loaded.absolute_pixels(self._camera_names)
+            loaded = read_observations(path)
+            unknown = sorted(set(loaded.camera_names) - set(self._camera_names))
+            if unknown:
+                raise ValueError(f'cameras {unknown} are not in camera_names '
+                                 f'{list(self._camera_names)}')
         except (ValueError, OSError) as exc:
-            self.get_logger().error(f'reference_observations_file {path!r}: {exc}')
+            self.get_logger().error(f'reference_observations_file: {exc}')
             return
-        self._observations.append(absolute)
-        self.get_logger().info(f'loaded {absolute.shape[0]} reference marks from {path}')
+        # The file's offsets are relative to its principal points: make them pixels.
+        pixels = np.full((len(loaded.mark_ids), len(self._camera_names), 2), np.nan)
+        for column, name in enumerate(loaded.camera_names):
+            pixels[:, self._camera_names.index(name)] = \
+                loaded.observations[:, column] + loaded.principal_points[column]
+        self._observations.append(pixels)
+        self.get_logger().info(f'loaded {pixels.shape[0]} reference marks from {path}')
 
     # -- services ---------------------------------------------------------
 

@@ -238,3 +238,25 @@ def test_float64_and_extra_fields_are_read(harness):
     [out] = harness.send_pairs(msg)
     np.testing.assert_allclose(read_points(out)[:, :3], truth, rtol=1e-6)
     assert isinstance(out, PointCloud2)
+
+
+def test_observations_load_from_a_file_in_the_correction_format(tmp_path):
+    rng = np.random.default_rng(4)
+    marks = np.stack([rng.uniform(3.0, 10.0, 12), rng.uniform(-2.0, 2.0, 12),
+                      rng.uniform(0.0, 1.5, 12)], axis=1)
+    cameras = {'left': LEFT, 'right': RIGHT, 'top': TOP}
+    document = {'units': 'px', 'model': 'digital', 'cameras': {
+        name: {'principal_point': [640.0, 360.0], 'anchor': [-float(p[1]), -float(p[2])]}
+        for name, p in cameras.items()}, 'marks': [
+        {'id': index, 'observations': {
+            name: (pixels(marks[index:index + 1], p)[0] - [640.0, 360.0]).tolist()
+            for name, p in cameras.items()}} for index in range(12)]}
+    path = tmp_path / 'marks.yaml'
+    path.write_text(__import__('yaml').safe_dump(document))
+    h = Harness({'reference_observations_file': str(path)})
+    try:
+        stored = h.node._stored_observations()
+        assert stored.shape == (12, 3, 2)
+        np.testing.assert_allclose(stored[:, 2], pixels(marks, TOP), atol=1e-9)
+    finally:
+        h.close()
