@@ -49,8 +49,9 @@ UNDETERMINED_RATIO = 10.0
 # Marks whose planar positions span less than this fraction of their length
 # across their principal axis count as lying on one line.
 COLLINEAR_RTOL = 1e-2
-# Gauss-Newton stops when the step, or the change of the cost, relative to the
-# corrections, or to the cost, is below this.
+# Gauss-Newton stops when the step relative to the corrections (or to 1e-4 of
+# the largest offset, if larger), or the cost change relative to the cost, is
+# below this.
 GN_TOLERANCE = 1e-10
 # Lines meeting at an angle whose sine is below this are treated as parallel
 # and give no intersection.
@@ -865,6 +866,8 @@ def correct_principal_points(observations, principal_points, *, anchors=None, mo
     _check_above_noise_floor(system, _gauge(anchors0, corrections, anchor_moves), names)
     cost = system.cost
     done, converged = 0, False
+    # Corrections below 1e-4 of the largest offset count as zero for the step rule.
+    step_floor = 1e-4 * float(np.abs(offsets).max())
     while done < iterations:
         gauge = _gauge(anchors0, corrections, anchor_moves)
         new, s_obs, null = _solve_step(system, gauge, corrections)
@@ -878,7 +881,7 @@ def correct_principal_points(observations, principal_points, *, anchors=None, mo
         new_system = _system(offsets, seen, anchors0, new, anchor_moves)
         new_cost = new_system.cost
         done += 1
-        small_step = step <= GN_TOLERANCE * float(np.linalg.norm(new))
+        small_step = step <= GN_TOLERANCE * max(float(np.linalg.norm(new)), step_floor)
         small_change = abs(cost - new_cost) <= GN_TOLERANCE * cost
         if not (small_step or small_change) and new_cost > cost:
             break           # the step made things worse: keep the previous iterate

@@ -331,12 +331,11 @@ def format_report(result, units=None, truth=None):
         lines.append('(true: the simulated corrections projected orthogonally to the gauge)')
     lines.append('')
     lines.append(_gauge_note(result.model))
-    lines.append(
-        f'Conditioning: rank {result.rank} of {2 * n - 3} observable ({2 * n} unknowns); '
-        f'observable singular values {result.observable_singular_values[0]:.3g} .. '
-        f'{result.smallest_observable_singular_value:.3g}, condition number '
-        f'{result.condition_number:.3g}; gauge singular values (noise floor) '
-        f'{result.gauge_singular_values[0]:.2g}')
+    lines.append(f'Conditioning: rank {result.rank} of {2 * n - 3} observable ({2 * n} '
+                 f'unknowns, 3 in the gauge), condition number {result.condition_number:.3g}')
+    lines.append(f'  observable singular values {result.observable_singular_values[0]:.3g} '
+                 f'.. {result.smallest_observable_singular_value:.3g}; along the gauge '
+                 f'(noise floor) {result.gauge_singular_values[0]:.3g}')
     lines.append(f'Cost sum D^2: before {result.cost_before:.4g}, after {result.cost_after:.4g}')
     verification = result.verification
     if verification is not None:

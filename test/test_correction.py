@@ -203,6 +203,13 @@ def test_one_step_is_close_and_iterations_reach_machine_precision(model):
     assert iterated.gauge_singular_values.max() < 1e-12 * iterated.singular_values[0]
 
 
+def test_exactly_concurrent_data_needs_no_correction():
+    rig = simulate_rig(4, 14, model='plate', noise=0.0, correction_size=0.0, seed=6)
+    result = correct_principal_points(**rig.inputs(), iterations=5)
+    assert np.abs(result.corrections).max() < 1e-12
+    assert result.converged and result.iterations == 1
+
+
 def test_missing_observations_are_allowed():
     rig = simulate_rig(6, 40, model='digital', seed=4, visibility=0.7)
     assert np.isnan(rig.observations).any()
