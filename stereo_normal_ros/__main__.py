@@ -19,6 +19,7 @@ COMMAND_MODULES = (
     'stereo_normal_ros.paper',
     'stereo_normal_ros.bench_core',
     'stereo_normal_ros.correction_cli',
+    'stereo_normal_ros.demo',
 )
 
 

@@ -1,0 +1,114 @@
+# SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
+# SPDX-License-Identifier: Apache-2.0
+"""The demo end to end (the real node over localhost DDS), and its failure paths."""
+
+import argparse
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+from stereo_normal_ros import demo
+from stereo_normal_ros.bag import bag_topics
+from stereo_normal_ros.bag import read_bag
+
+PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
+PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
+
+
+def _environment():
+    environment = dict(os.environ)
+    environment['PYTHONPATH'] = os.pathsep.join(
+        [str(PACKAGE_ROOT)] + [p for p in environment.get('PYTHONPATH', '').split(os.pathsep)
+                               if p])
+    return environment
+
+
+def _run_demo(cwd, *arguments, timeout=90):
+    return subprocess.run([sys.executable, '-m', 'stereo_normal_ros', 'demo', *arguments],
+                          cwd=cwd, env=_environment(), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_demo_runs_end_to_end_and_writes_bag_and_plot(tmp_path):
+    output = tmp_path / 'out'
+    result = _run_demo(tmp_path, '--output', str(output), '--frames', '3', '--pairs', '600',
+                       '--seed', '4', timeout=60)
+    text = result.stdout + result.stderr
+    assert result.returncode == 0, text
+    assert 'Traceback' not in text
+    lines = result.stdout.splitlines()
+    rows = [line.split() for line in lines if line.split()[:1] in (['1'], ['2'], ['3'])]
+    assert [row[:2] for row in rows] == [['1', '600'], ['2', '600'], ['3', '600']]
+    assert any(line.startswith('triangulation: 3 frames, 1800 pairs') for line in lines)
+    assert any(line.startswith('outliers: ') for line in lines)
+    assert any(line.startswith('node vs solution (18) on the same pixels') for line in lines)
+    assert any(line.startswith('principal-point correction: 30 reference marks') for line in lines)
+    top = [line.split() for line in lines if line.strip().startswith('top ')]
+    assert top and top[0][1:3] == ['(+3.00,', '-2.00)']
+    assert lines[-1].startswith('summary: PASSED')
+
+    bag = output / demo.BAG_NAME
+    topics = bag_topics(bag)
+    assert topics['/keypoint_pairs'] == ('sensor_msgs/msg/PointCloud2', 3)
+    assert topics['/points'] == ('sensor_msgs/msg/PointCloud2', 3)
+    assert topics['/reference_observations'] == ('sensor_msgs/msg/PointCloud2', 1)
+    for camera in ('left', 'right', 'top'):
+        msgtype, count = topics[f'/{camera}/camera_info']
+        assert msgtype == 'sensor_msgs/msg/CameraInfo' and count >= 1
+    records = read_bag(bag, topics=['/keypoint_pairs', '/points'])
+    assert [r.topic for r in records] == ['/keypoint_pairs', '/points'] * 3
+
+    png = output / demo.PLOT_NAME
+    assert png.read_bytes()[:8] == PNG_SIGNATURE and png.stat().st_size > 10_000
+    assert 'stereo_normal_triangulation' in (output / demo.LOG_NAME).read_text()
+
+
+def test_demo_rejects_a_bad_frame_count(tmp_path):
+    result = _run_demo(tmp_path, '--frames', '0', timeout=30)
+    assert result.returncode == 2
+    assert 'must be a positive integer' in result.stderr
+    assert not (tmp_path / demo.DEFAULT_OUTPUT).exists()
+
+
+def _fake_node(monkeypatch, code):
+    """Make the demo start `code` instead of the node; return the started processes."""
+    started = []
+
+    def start(config, log_path):
+        with open(log_path, 'wb') as log:
+            started.append(subprocess.Popen([sys.executable, '-c', code], stdout=log,
+                                            stderr=subprocess.STDOUT))
+        return started[-1]
+
+    monkeypatch.setattr(demo, '_start_node', start)
+    return started
+
+
+def _args(output):
+    return argparse.Namespace(output=output, frames=1, pairs=100, seed=0)
+
+
+def test_demo_fails_clearly_when_the_node_exits(tmp_path, monkeypatch, capsys):
+    started = _fake_node(monkeypatch, 'import sys; print("cannot start"); sys.exit(3)')
+    assert demo.run(_args(tmp_path / 'out')) == 1
+    err = capsys.readouterr().err
+    assert 'demo FAILED: the node exited with code 3' in err
+    assert 'cannot start' in err
+    assert started[0].poll() == 3
+
+
+def test_demo_stops_a_node_that_never_gets_ready(tmp_path, monkeypatch, capsys):
+    started = _fake_node(monkeypatch, 'import time\nwhile True: time.sleep(0.1)')
+    monkeypatch.setattr(demo, '_NODE_START_TIMEOUT_S', 1.5)
+    assert demo.run(_args(tmp_path / 'out')) == 1
+    err = capsys.readouterr().err
+    assert 'demo FAILED: timed out waiting for the node to report rig_ready' in err
+    assert started[0].poll() is not None, 'the node subprocess was left running'
+
+
+def test_demo_refuses_to_replace_a_folder_that_is_not_a_bag(tmp_path):
+    (tmp_path / 'out' / demo.BAG_NAME).mkdir(parents=True)
+    with pytest.raises(FileExistsError, match='not a rosbag2 bag'):
+        demo.run(_args(tmp_path / 'out'))
