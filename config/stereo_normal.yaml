@@ -22,6 +22,7 @@ stereo_normal_triangulation:
     keypoints_rectified: true
     max_epipolar_error_px: 1.0
     min_disparity_px: 0.0
+    min_range_m: 0.5                        # closer (depth along the axis) is invalid
     max_range_m: 100.0
     drop_invalid: false
     focal_length_tolerance: 0.001           # relative fx mismatch allowed in a pair

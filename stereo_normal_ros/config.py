@@ -63,6 +63,7 @@ class NodeConfig:
     keypoints_rectified: bool
     max_epipolar_error_px: float
     min_disparity_px: float
+    min_range_m: float
     max_range_m: float
     drop_invalid: bool
     focal_length_tolerance: float
@@ -138,13 +139,16 @@ def config_from_parameters(values):
             raise ValueError(f'cameras {names[0]!r} and {name!r}: {exc}') from None
     first = rigs[0]
     limits = {}
-    for key in ('max_epipolar_error_px', 'min_disparity_px', 'max_range_m',
+    for key in ('max_epipolar_error_px', 'min_disparity_px', 'min_range_m', 'max_range_m',
                 'focal_length_tolerance', 'baseline_tolerance_m'):
         limits[key] = float(values[key])
         if not limits[key] >= 0.0:
             raise ValueError(f'{key} must be >= 0, got {values[key]!r}')
     if not limits['max_range_m'] > 0.0:
         raise ValueError(f'max_range_m must be > 0, got {values["max_range_m"]!r}')
+    if not limits['min_range_m'] < limits['max_range_m']:
+        raise ValueError(f'min_range_m ({limits["min_range_m"]:g}) must be less than '
+                         f'max_range_m ({limits["max_range_m"]:g})')
     iterations = int(values['correction_iterations'])
     if iterations < 0:
         raise ValueError(f'correction_iterations must be >= 0, got {iterations}')

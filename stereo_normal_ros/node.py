@@ -75,6 +75,9 @@ _PARAMETERS = {
         floating=(0.0, 1e6))),
     'min_disparity_px': (0.0, _descriptor(
         'pairs with a smaller (signed) disparity are invalid, px', floating=(0.0, 1e6))),
+    'min_range_m': (0.0, _descriptor(
+        'points closer than this along the optical axis are invalid (rover body, wrong '
+        'matches with a huge disparity), m', floating=(0.0, 1e12))),
     'max_range_m': (100.0, _descriptor(
         'points deeper than this along the optical axis are invalid, m',
         floating=(1e-6, 1e12))),
@@ -300,10 +303,15 @@ class TriangulationNode(Node):
         valid &= ~epipolar
         # Depth along the axis is B d / δ: a range limit is a disparity limit.
         rig = pair.rig
-        limit = max(config.min_disparity_px, rig.baseline * rig.focal_length / config.max_range_m)
+        scale = rig.baseline * rig.focal_length
+        limit = max(config.min_disparity_px, scale / config.max_range_m)
         small = result.disparity < limit
-        self._count_invalid('disparity_below_limit', valid & small)
+        self._count_invalid('too_far', valid & small)
         valid &= ~small
+        if config.min_range_m > 0.0:
+            large = result.disparity > scale / config.min_range_m
+            self._count_invalid('too_near', valid & large)
+            valid &= ~large
         return valid
 
     def _count_invalid(self, reason, mask):

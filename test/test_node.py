@@ -260,3 +260,17 @@ def test_observations_load_from_a_file_in_the_correction_format(tmp_path):
         np.testing.assert_allclose(stored[:, 2], pixels(marks, TOP), atol=1e-9)
     finally:
         h.close()
+
+
+def test_range_limits_reject_too_near_and_too_far_points(harness):
+    assert harness.send_camera_info()
+    # Depths along the axis (x - 0.30): 0.2 m (< min_range_m 0.5), 5 m, 150 m (> 100 m).
+    truth = np.array([[0.50, 0.0, 0.8], [5.30, 0.5, 0.2], [150.30, 1.0, 0.0]])
+    [out] = harness.send_pairs(keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT)))
+    points = read_points(out)
+    assert np.isnan(points[[0, 2], :3]).all()
+    np.testing.assert_allclose(points[1, :3], truth[1], rtol=1e-5)
+    counts = harness.node.counts()
+    assert counts['invalid_pairs.too_near'] == 1 and counts['invalid_pairs.too_far'] == 1
+    [result] = harness.node.set_parameters([Parameter('min_range_m', value=200.0)])
+    assert not result.successful and 'must be less than max_range_m' in result.reason
