@@ -6,8 +6,10 @@ import ast
 import os
 import pathlib
 import shutil
+import signal
 import subprocess
 import sys
+import time
 
 from catkin_pkg.package import parse_package
 import pytest
@@ -84,6 +86,42 @@ def test_colcon_installs_what_ros2_run_and_launch_need(colcon_install):
     # The Python package itself is installed beside it.
     site = list(prefix.glob('lib/python3*/site-packages/stereo_normal_ros/geometry.py'))
     assert len(site) == 1
+
+
+def test_the_colcon_installed_executable_runs_the_node(colcon_install):
+    import rclpy
+
+    prefix = colcon_install / 'stereo_normal_ros'
+    executable = prefix / 'lib' / 'stereo_normal_ros' / 'triangulation_node'
+    params = prefix / 'share' / 'stereo_normal_ros' / 'config' / 'stereo_normal.yaml'
+    [site] = prefix.glob('lib/python3*/site-packages')
+    # What `source install/setup.bash` would add for this package.
+    env = dict(os.environ, AMENT_PREFIX_PATH=str(prefix),
+               PYTHONPATH=os.pathsep.join([str(site), os.environ.get('PYTHONPATH', '')]))
+    process = subprocess.Popen([str(executable), '--ros-args', '--params-file', str(params)],
+                               env=env, cwd=colcon_install, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('graph_probe', context=context)
+    try:
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and process.poll() is None:
+            if 'stereo_normal_triangulation' in node.get_node_names():
+                break
+            time.sleep(0.05)
+        assert 'stereo_normal_triangulation' in node.get_node_names()
+        services = dict(node.get_service_names_and_types_by_node(
+            'stereo_normal_triangulation', '/'))
+        assert '/stereo_normal_triangulation/correct_principal_points' in services
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        process.send_signal(signal.SIGINT)
+        output = process.communicate(timeout=20)[0]
+    assert process.returncode == 0, output
+    # A clean shutdown on SIGINT, with the counters logged.
+    assert 'shutting down; counts' in output
 
 
 def test_launch_file_has_the_canonical_jazzy_form():
