@@ -490,8 +490,14 @@ class _Session:
             pixels = np.column_stack([frame.uv_left_px, frame.uv_right_px]).astype(np.float32)
             local = triangulate(scene.pair_rig, pixels[:, 0:2] - centre_left,
                                 pixels[:, 2:4] - centre_right)
-            local_valid = local.valid & (np.abs(local.epipolar_error)
-                                         <= scene.max_epipolar_error_px)
+            # The node's limits: epipolar error, and depth B d / δ within its range.
+            near, far = scene.depth_limits_m
+            scale = scene.pair_rig.baseline * scene.pair_rig.focal_length
+            local_valid = (local.valid
+                           & (np.abs(local.epipolar_error) <= scene.max_epipolar_error_px)
+                           & (local.disparity >= scale / far))
+            if near > 0.0:
+                local_valid &= local.disparity <= scale / near
             both = valid & local_valid
             result = {
                 'count': len(frame), 'valid': int(valid.sum()),
@@ -552,6 +558,10 @@ class _Session:
         if not agreement <= _AGREEMENT_M:
             failures.append(f'the node differs from solution (18) by up to {agreement:.3g} m '
                             f'(limit {_AGREEMENT_M} m)')
+        total = sum(r['count'] for r in results)
+        if mask_differences > 1e-3 * total:
+            failures.append(f'the node and solution (18) disagree on the validity of '
+                            f'{mask_differences} of {total} pairs (limit 0.1 %)')
         if wrong and wrong_rejected < _MIN_WRONG_REJECTED * wrong:
             failures.append(f'only {wrong_rejected} of {wrong} wrong matches rejected '
                             f'(expected at least {_MIN_WRONG_REJECTED:.0%})')

@@ -201,6 +201,8 @@ class RoverScene:
         The triangulating pair's rig (focal length in pixels).
     max_epipolar_error_px : float
         The node's limit on the epipolar error, pixels.
+    depth_limits_m : tuple of (float, float)
+        The node's ``min_range_m`` and ``max_range_m`` (depth along the axis).
     rocks : numpy.ndarray, shape (K, 4)
         Rock centre x, y on the ground, radius and height, metres.
 
@@ -215,6 +217,7 @@ class RoverScene:
     triangulation_pair: tuple
     pair_rig: NormalStereoRig
     max_epipolar_error_px: float
+    depth_limits_m: tuple
     rocks: np.ndarray
 
     @classmethod
@@ -295,6 +298,8 @@ class RoverScene:
             optical_axis=pair_rig.optical_axis, image_x_axis=pair_rig.image_x_axis,
             image_y_axis=pair_rig.image_y_axis, triangulation_pair=pair, pair_rig=pair_rig,
             max_epipolar_error_px=float(parameters.get('max_epipolar_error_px', 1.0)),
+            depth_limits_m=(float(parameters.get('min_range_m', 0.0)),
+                            float(parameters.get('max_range_m', 100.0))),
             rocks=_random_rocks(rng))
 
     @classmethod
