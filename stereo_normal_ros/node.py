@@ -121,13 +121,15 @@ class TriangulationNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
+        self._declared = list(_PARAMETERS)
         for name, (default, descriptor) in _PARAMETERS.items():
             self.declare_parameter(name, default, descriptor)
         self._camera_names = tuple(self._value('camera_names') or ())
         for camera in self._camera_names:
             for key, (default, text) in _CAMERA_PARAMETERS.items():
-                self.declare_parameter(f'cameras.{camera}.{key}', default,
-                                       _descriptor(text.format(name=camera)))
+                name = f'cameras.{camera}.{key}'
+                self.declare_parameter(name, default, _descriptor(text.format(name=camera)))
+                self._declared.append(name)
         self._config = config_from_parameters(self._parameter_values())
 
         self._models = dict.fromkeys(self._camera_names)
@@ -174,7 +176,7 @@ class TriangulationNode(Node):
         return None if parameter.type_ == Parameter.Type.NOT_SET else parameter.value
 
     def _parameter_values(self, changes=()):
-        values = {name: self._value(name) for name in self._parameters}
+        values = {name: self._value(name) for name in self._declared}
         for parameter in changes:
             values[parameter.name] = parameter.value
         for key, value in list(values.items()):
@@ -189,7 +191,7 @@ class TriangulationNode(Node):
             left, right = config.triangulation_pair
             if self._models[left] is not None and self._models[right] is not None:
                 build_pair(config, self._models[left], self._models[right])
-        except ValueError as exc:
+        except (ValueError, TypeError) as exc:
             self.get_logger().warn(f'parameter update rejected: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
         self._pending_config = config
@@ -369,6 +371,11 @@ class TriangulationNode(Node):
             response.success = False
             response.message = f'correction failed: {exc}'
             self.get_logger().warn(response.message)
+            return response
+        except Exception as exc:    # noqa: B902 - a service call must never kill the node
+            response.success = False
+            response.message = f'correction failed with an internal error: {exc!r}'
+            self.get_logger().error(response.message)
             return response
         response.success = True
         response.message = summary + '\n' + json.dumps(report)

@@ -274,3 +274,24 @@ def test_range_limits_reject_too_near_and_too_far_points(harness):
     assert counts['invalid_pairs.too_near'] == 1 and counts['invalid_pairs.too_far'] == 1
     [result] = harness.node.set_parameters([Parameter('min_range_m', value=200.0)])
     assert not result.successful and 'must be less than max_range_m' in result.reason
+
+
+def test_correction_with_too_few_marks_or_cameras_fails_with_the_reason(harness):
+    assert harness.send_camera_info()
+    marks = np.array([[5.0, 0.3, 0.2], [7.0, -0.5, 0.6]])
+    harness.wait_for_subscribers(harness.observations_pub)
+    harness.observations_pub.publish(_observation_cloud(marks, np.zeros(2)))
+    assert harness.wait_for(lambda: harness.node._stored_observations().shape[0] == 2)
+    response = harness.call('correct_principal_points')
+    assert not response.success
+    assert response.message.startswith('correction failed: ') and 'marks' in response.message
+    # Nothing was applied.
+    assert list(harness.node.get_parameter('cameras.top.principal_point_correction').value) \
+        == [0.0, 0.0]
+    two = Harness({'camera_names': ['left', 'right']})
+    try:
+        response = two.call('correct_principal_points')
+        assert not response.success
+        assert 'needs three or more cameras, the rig has 2' in response.message
+    finally:
+        two.close()
