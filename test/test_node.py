@@ -295,3 +295,29 @@ def test_correction_with_too_few_marks_or_cameras_fails_with_the_reason(harness)
         assert 'needs three or more cameras, the rig has 2' in response.message
     finally:
         two.close()
+
+
+def test_raw_keypoints_are_undistorted_and_rectified_with_camera_info():
+    import cv2
+    distortion = np.array([-0.25, 0.08, 0.001, -0.0005, 0.0])
+    infos = {}
+    for name, tx in (('left', 0.0), ('right', 0.12), ('top', 0.0)):
+        info = camera_info(tx)
+        info.d = distortion.tolist()
+        infos[name] = info
+    truth = scene(100, seed=5)
+    raw = {}
+    for name, position in (('left', LEFT), ('right', RIGHT)):
+        rel = truth - position
+        optical = np.stack([-rel[:, 1], -rel[:, 2], rel[:, 0]], axis=1)   # x right, y down
+        k = np.array(infos[name].k).reshape(3, 3)
+        raw[name] = cv2.projectPoints(optical, np.zeros(3), np.zeros(3), k, distortion)[0][:, 0]
+    # The distortion is large: raw pixels are far from the ideal ones.
+    assert np.abs(raw['left'] - pixels(truth, LEFT)).max() > 5.0
+    h = Harness({'keypoints_rectified': False})
+    try:
+        assert h.send_camera_info(infos)
+        [out] = h.send_pairs(keypoint_cloud(raw['left'], raw['right'], dtype=np.float64))
+        np.testing.assert_allclose(read_points(out)[:, :3], truth, rtol=1e-5, atol=1e-4)
+    finally:
+        h.close()
