@@ -321,3 +321,16 @@ def test_raw_keypoints_are_undistorted_and_rectified_with_camera_info():
         np.testing.assert_allclose(read_points(out)[:, :3], truth, rtol=1e-5, atol=1e-4)
     finally:
         h.close()
+
+
+def test_a_camera_info_baseline_that_disagrees_with_the_centres_is_warned_about(harness):
+    assert harness.send_camera_info({'left': camera_info(), 'right': camera_info(0.15),
+                                     'top': camera_info()})
+    assert harness.wait_for(lambda: harness.node._pair is not None)
+    [warning] = harness.node._pair.warnings
+    assert 'camera info baseline |Tx| = 0.1500 m' in warning
+    assert '(0.1200 m apart)' in warning
+    # A warning, not an error: the configured centres are used.
+    truth = scene(10)
+    [out] = harness.send_pairs(keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT)))
+    np.testing.assert_allclose(read_points(out)[:, :3], truth, rtol=2e-5, atol=2e-4)
