@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import functools
 import importlib
 import pathlib
+import queue
 import threading
 import time
 
@@ -580,8 +581,20 @@ class BagRecorder:
             self._types[node.resolve_topic_name(topic)] = (
                 kind if isinstance(kind, str) else message_type_name(kind))
         classes = {topic: message_class(msgtype) for topic, msgtype in self._types.items()}
-        self._writer = BagWriter(path, storage=storage)
-        self.path = self._writer.path
+        # One thread owns the writer from open to close: storage back ends
+        # such as sqlite3 refuse to be used from another thread, and the
+        # executor may run the callbacks on any.
+        self._queue = queue.SimpleQueue()
+        self._opened = threading.Event()
+        self._error = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._write_loop, args=(path, storage),
+                                        name='bag-recorder', daemon=True)
+        self._thread.start()
+        self._opened.wait()
+        if self._error is not None:
+            self._thread.join()
+            raise self._error
         self.counts = dict.fromkeys(self._types, 0)
         self._subscriptions = [
             node.create_subscription(
@@ -589,17 +602,38 @@ class BagRecorder:
                 _qos_for(qos_profile, topic), raw=True)
             for topic in self._types]
 
+    def _write_loop(self, path, storage):
+        try:
+            writer = BagWriter(path, storage=storage)
+        except (OSError, ValueError) as exc:
+            self._error = exc
+            self._opened.set()
+            return
+        self.path = writer.path
+        self._opened.set()
+        try:
+            for kind, argument in iter(self._queue.get, None):
+                if kind == 'topic':
+                    writer.add_topic(*argument)
+                elif self._error is None:
+                    writer.write(argument)
+        except Exception as exc:    # noqa: B902 - reported by close()
+            self._error = exc
+        finally:
+            writer.close()
+
     def _offered_qos(self, topic):
         return [info.qos_profile for info in self._node.get_publishers_info_by_topic(topic)]
 
     def _on_message(self, topic, data):
         stamp = self._node.get_clock().now().nanoseconds
         with self._lock:
-            if self._writer is None:
+            if self._closed:
                 return
             if self.counts[topic] == 0:
-                self._writer.add_topic(topic, self._types[topic], self._offered_qos(topic))
-            self._writer.write(BagRecord(topic, self._types[topic], stamp, data))
+                self._queue.put(('topic', (topic, self._types[topic],
+                                           self._offered_qos(topic))))
+            self._queue.put(('record', BagRecord(topic, self._types[topic], stamp, data)))
             self.counts[topic] += 1
 
     def matched_topic_count(self):
@@ -607,17 +641,29 @@ class BagRecorder:
         return sum(1 for s in self._subscriptions if s.get_publisher_count() > 0)
 
     def close(self):
-        """Stop recording and finish the bag (idempotent); topics never seen are listed."""
+        """
+        Stop recording and finish the bag (idempotent); topics never seen are listed.
+
+        Raises
+        ------
+        OSError, ValueError
+            If writing the bag failed.
+
+        """
         for subscription in self._subscriptions:
             self._node.destroy_subscription(subscription)
         self._subscriptions = []
         with self._lock:
-            if self._writer is None:
+            if self._closed:
                 return
+            self._closed = True
             for topic, msgtype in self._types.items():
-                self._writer.add_topic(topic, msgtype)
-            writer, self._writer = self._writer, None
-        writer.close()
+                if self.counts[topic] == 0:
+                    self._queue.put(('topic', (topic, msgtype)))
+            self._queue.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
 
     def __enter__(self):
         """Return the recorder."""

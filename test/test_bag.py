@@ -162,17 +162,19 @@ def _wait(predicate, timeout_s=10.0):
     return True
 
 
-@pytest.mark.parametrize('rate', [1.0, None], ids=['recorded-timing', 'fast'])
+@pytest.mark.parametrize('rate, storage', [(1.0, 'mcap'), (None, 'mcap'), (None, 'sqlite3')],
+                         ids=['recorded-timing', 'fast', 'fast-sqlite3'])
 def test_replay_into_recorder_delivers_every_message_once_in_order(tmp_path, participants,
-                                                                   rate):
+                                                                   rate, storage):
     # 40 clouds, 10 ms apart in the bag.
     source = [serialize_record('/points_in', _cloud(k, 200), T0_NS + k * 10_000_000)
               for k in range(40)]
     bag = write_bag(tmp_path / 'source', source)
     recorder_side = participants('recorder')
     player_side = participants('player')
+    # The recorder's callbacks run on the participant's executor thread.
     recorder = BagRecorder(recorder_side.node, tmp_path / 'recorded',
-                           {'/points_in': PointCloud2})
+                           {'/points_in': PointCloud2}, storage=storage)
     player = BagPlayer(player_side.node, read_bag(bag))
     assert player.wait_for_subscribers(1, timeout_s=10.0)
     assert _wait(lambda: recorder.matched_topic_count() == 1)
