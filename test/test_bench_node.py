@@ -1,0 +1,100 @@
+# SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
+# SPDX-License-Identifier: Apache-2.0
+"""The bench-node and soak-node commands, at tiny sizes (subprocess SUTs, localhost DDS)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from stereo_normal_ros import __main__ as cli
+from stereo_normal_ros import bench_node
+
+BENCH_KEYS = {'pairs', 'relay_msgs_per_s', 'node_msgs_per_s', 'relay_p50_ms', 'relay_p99_ms',
+              'node_p50_ms', 'node_p99_ms'}
+
+
+@pytest.fixture
+def commands(monkeypatch):
+    # The lead registers the module in COMMAND_MODULES; the tests do not rely on it.
+    monkeypatch.setattr(cli, 'COMMAND_MODULES', ('stereo_normal_ros.bench_node',))
+
+
+def test_bench_node_json_has_both_systems_and_every_message_came_back(commands, capsys):
+    assert cli.main(['bench-node', '--pairs', '100', '2000', '--messages', '20',
+                     '--repeat', '2', '--window', '3', '--json']) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [row['pairs'] for row in rows] == [100, 2000]
+    for row in rows:
+        assert BENCH_KEYS <= set(row)
+        for key in BENCH_KEYS - {'pairs'}:
+            assert row[key] > 0, key
+        assert row['relay_p50_ms'] <= row['relay_p99_ms']
+        assert row['node_p50_ms'] <= row['node_p99_ms']
+        assert row['relay_received'] == row['node_received'] == 20
+        assert row['relay_lost'] == row['node_lost'] == 0
+        assert (row['messages'], row['repeat'], row['window']) == (20, 2, 3)
+        assert row['output_bytes'] == 20 * row['pairs']
+        assert row['throughput_ratio'] == pytest.approx(
+            row['node_msgs_per_s'] / row['relay_msgs_per_s'])
+        assert row['meets_throughput_target'] == (row['throughput_ratio'] >= 0.85)
+    table = bench_node.format_table(rows)
+    assert len(table.splitlines()) == 2 + len(rows) and 'lost: relay 0, node 0' in table
+
+
+def test_soak_smoke_loses_nothing_and_reports_the_node_rss():
+    result = bench_node.soak(messages=200, pairs=1000, rate_hz=200.0, depth=50, warmup=40,
+                             sample_every=20)
+    assert result['received'] == 200
+    assert (result['lost'], result['duplicates'], result['reordered']) == (0, 0, 0)
+    assert result['lost_indices'] == []
+    # The node itself counted every message in and out (the warm-up one excluded).
+    assert result['node_counts'] == {'messages_received': 200, 'messages_published': 200}
+    assert result['msgs_per_s'] > 10.0                 # faster than the 10 Hz of the stream
+    for key in ('rss_start_kib', 'rss_after_warmup_kib', 'rss_middle_kib', 'rss_end_kib'):
+        assert 10_000 < result[key] < 10_000_000, key  # a Python node: tens of MiB
+    assert [count for count, _ in result['rss_samples']] == \
+        [0] + list(range(20, 201, 20)) + [200]
+    assert isinstance(result['rss_flat'], bool)
+    assert 'node RSS: start' in bench_node.format_soak(result)
+
+
+def test_soak_command_prints_json(commands, capsys):
+    assert cli.main(['soak-node', '--messages', '30', '--pairs', '100', '--rate', '0',
+                     '--sut', 'relay', '--json']) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result['sut'] == 'relay' and result['received'] == 30 and result['lost'] == 0
+    assert result['node_counts'] == {}
+
+
+def test_profile_splits_the_node_time_into_stages(commands, capsys):
+    assert cli.main(['bench-node', '--profile', '--pairs', '500', '--messages', '20',
+                     '--json']) == 0
+    rows = {row['sut']: row for row in json.loads(capsys.readouterr().out)}
+    assert set(rows) == {'relay', 'node'}
+    node, relay = rows['node'], rows['relay']
+    assert node['messages'] >= 20 and relay['messages'] >= 20
+    for stage in ('take', 'read', 'triangulate', 'validate', 'build', 'publish'):
+        assert node[f'{stage}_ms'] > 0.0, stage
+    # The relay neither reads nor triangulates; both take and publish.
+    assert relay['triangulate_ms'] == relay['read_ms'] == 0.0
+    assert relay['take_ms'] > 0.0 and relay['publish_ms'] > 0.0
+
+
+def test_order_report_counts_lost_duplicated_and_reordered_stamps():
+    assert bench_node._order_report([1, 2, 3, 4], [1, 2, 3, 4]) == (0, 0, 0)
+    assert bench_node._order_report([1, 2, 3, 4], [1, 3, 3, 2]) == (1, 1, 2)
+    assert bench_node._lost_indices([5, 6, 7, 8], [5, 8]) == [1, 2]
+
+
+def test_bad_arguments_are_error_lines_not_tracebacks(commands):
+    result = subprocess.run(
+        [sys.executable, '-c', 'import sys; from stereo_normal_ros import __main__ as cli; '
+         "cli.COMMAND_MODULES = ('stereo_normal_ros.bench_node',); "
+         "sys.exit(cli.main(['bench-node', '--window', '50', '--pairs', '10']))"],
+        capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.strip().startswith('error: --window must be in [1, depth 10]')
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(['bench-node', '--pairs', '0'])
