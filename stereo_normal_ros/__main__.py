@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     'stereo_normal_ros.bench_core',
     'stereo_normal_ros.correction_cli',
     'stereo_normal_ros.demo',
+    'stereo_normal_ros.bench_node',
 )
 
 
