@@ -34,6 +34,8 @@ rclpy or a message package.
 """
 
 from dataclasses import dataclass
+import functools
+import threading
 
 import cv2
 import numpy as np
@@ -287,6 +289,15 @@ def _output(out, n, dtype, name, columns):
     return out
 
 
+@functools.lru_cache(maxsize=16)
+def _cached_kernel_matrices(rig, principal_point_1, principal_point_2):
+    """Return :func:`_kernel_matrices` read-only, cached per rig and principal points."""
+    stages = _kernel_matrices(rig, np.array(principal_point_1), np.array(principal_point_2))
+    for stage in stages:
+        stage.setflags(write=False)
+    return stages
+
+
 def _kernel_matrices(rig, principal_point_1, principal_point_2):
     """
     Return the two per-point affine maps the block kernel applies.
@@ -327,15 +338,13 @@ def _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed,
     that stays in cache. ``disparity`` and ``epipolar_error`` may be None
     (not wanted); every row of the given outputs is written.
     """
-    stage_1, stage_2 = _kernel_matrices(rig, *principal_points)
+    # A node calls this per message with the same rig: build the maps once.
+    stage_1, stage_2 = _cached_kernel_matrices(
+        rig, *(tuple(float(v) for v in centre) for centre in principal_points))
     pairs = _adjacent_columns(uv_1, uv_2)
     n = uv_1.shape[0]
-    block = min(_BLOCK_POINTS, max(n, 1))
-    x = np.empty((block, 1, 4))
-    g = np.empty((block, 1, 4))
-    h = np.empty((block, 1, 4))
-    r = np.empty((block, 1, 3))
-    square = np.empty(block)
+    block = _BLOCK_POINTS
+    x, g, h, r, square = _scratch_buffers()
     direct = points.dtype == np.float64 and points.flags.c_contiguous
     for start in range(0, n, block):
         stop = min(start + block, n)
@@ -366,7 +375,29 @@ def _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed,
         else:
             rk = r[:k]
             cv2.convertPointsFromHomogeneous(hk, rk)
-            points[start:stop] = rk[:, 0, :]
+            # Column by column: numpy's 2-D strided cast of rows of 3 is 3x slower.
+            for column in range(3):
+                points[start:stop, column] = rk[:, 0, column]
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch_buffers():
+    """
+    Return this thread's block buffers, allocated once (about 1 MiB).
+
+    Allocating them per call would map and page-fault fresh memory on every
+    call (they are above malloc's mmap threshold), which costs more than the
+    arithmetic for messages of some thousand pairs.
+    """
+    buffers = getattr(_SCRATCH, 'buffers', None)
+    if buffers is None or buffers[0].shape[0] != _BLOCK_POINTS:
+        buffers = (np.empty((_BLOCK_POINTS, 1, 4)), np.empty((_BLOCK_POINTS, 1, 4)),
+                   np.empty((_BLOCK_POINTS, 1, 4)), np.empty((_BLOCK_POINTS, 1, 3)),
+                   np.empty(_BLOCK_POINTS))
+        _SCRATCH.buffers = buffers
+    return buffers
 
 
 def _adjacent_columns(uv_1, uv_2):
@@ -435,7 +466,8 @@ def solution18(rig, uv_1, uv_2, *, principal_point_1=_ZERO2, principal_point_2=_
 
 
 def triangulate(rig, uv_1, uv_2, *, signed=True, principal_point_1=_ZERO2,
-                principal_point_2=_ZERO2, dtype=np.float64, out=None):
+                principal_point_2=_ZERO2, dtype=np.float64, out=None, disparity_out=None,
+                epipolar_error_out=None):
     """
     Triangulate pairs by (18), with disparity, epipolar error and validity.
 
@@ -458,6 +490,9 @@ def triangulate(rig, uv_1, uv_2, *, signed=True, principal_point_1=_ZERO2,
         error are float64.
     out : ndarray, shape (N, 3), optional
         Where to write the points.
+    disparity_out, epipolar_error_out : ndarray, shape (N,), optional
+        Where to write the disparity and the epipolar error (any float
+        dtype, may be strided views, e.g. columns of a message buffer).
 
     Returns
     -------
@@ -469,8 +504,8 @@ def triangulate(rig, uv_1, uv_2, *, signed=True, principal_point_1=_ZERO2,
     centres = _principal_points(principal_point_1, principal_point_2)
     n = uv_1.shape[0]
     points = _output(out, n, dtype, 'out', 3)
-    disparity = np.empty(n)
-    epipolar_error = np.empty(n)
+    disparity = _output(disparity_out, n, np.float64, 'disparity_out', 0)
+    epipolar_error = _output(epipolar_error_out, n, np.float64, 'epipolar_error_out', 0)
     _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed, centres)
     # A pair is valid when 0 < δ < inf and ε is finite: then all four inputs
     # were finite (e, e⊥ span the image plane) and the point is in front.
