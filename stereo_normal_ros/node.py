@@ -14,6 +14,8 @@ to ROS. A bad message is counted and reported, never fatal.
 """
 
 import collections
+import ctypes
+import ctypes.util
 import json
 import math
 import sys
@@ -139,6 +141,7 @@ class TriangulationNode(Node):
         self._counts = collections.Counter()
         self._observations = []
         self._pending_config = None
+        self._columns = np.empty((0, len(POINT_FIELDS)), dtype=np.float32)
 
         depth = int(self._value('keypoint_qos_depth'))
         reliable = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
@@ -277,13 +280,15 @@ class TriangulationNode(Node):
             uv_right = rectify_points(uv_right, self._models[right])
         n = uv_left.shape[0]
         self._counts['pairs_received'] += n
-        columns = np.empty((n, len(POINT_FIELDS)), dtype=np.float32)
+        # One output buffer, reused: make_point_cloud copies it into the message.
+        if self._columns.shape[0] < n:
+            self._columns = np.empty((n, len(POINT_FIELDS)), dtype=np.float32)
+        columns = self._columns[:n]
         result = triangulate(pair.rig, uv_left, uv_right,
                              principal_point_1=pair.principal_point_left,
                              principal_point_2=pair.principal_point_right,
-                             out=columns[:, 0:3])
-        columns[:, 3] = result.disparity
-        columns[:, 4] = result.epipolar_error
+                             out=columns[:, 0:3], disparity_out=columns[:, 3],
+                             epipolar_error_out=columns[:, 4])
         valid = self._validate(pair, result)
         if config.drop_invalid:
             columns = columns[valid]
@@ -296,24 +301,27 @@ class TriangulationNode(Node):
     def _validate(self, pair, result):
         """Return the validity mask of a frame's pairs; count invalid pairs by reason."""
         config = self._config
-        valid = result.valid.copy()
-        finite = np.isfinite(result.disparity) & np.isfinite(result.epipolar_error)
+        # Depth along the axis is B d / δ: range limits are disparity limits.
+        scale = pair.rig.baseline * pair.rig.focal_length
+        low = max(config.min_disparity_px, scale / config.max_range_m)
+        high = scale / config.min_range_m if config.min_range_m > 0.0 else np.inf
+        disparity, epipolar = result.disparity, result.epipolar_error
+        # NaN compares false: non-finite pairs fail every test.
+        within_epipolar = np.abs(epipolar) <= config.max_epipolar_error_px
+        valid = result.valid & within_epipolar
+        valid &= disparity >= low
+        valid &= disparity <= high
+        if valid.all():
+            return valid
+        # Some are invalid (rare on good data): count each by its first failed test.
+        finite = np.isfinite(disparity) & np.isfinite(epipolar)
         self._count_invalid('non_finite', ~finite)
-        self._count_invalid('non_positive_disparity', finite & ~result.valid)
-        epipolar = np.abs(result.epipolar_error) > config.max_epipolar_error_px
-        self._count_invalid('epipolar_error', valid & epipolar)
-        valid &= ~epipolar
-        # Depth along the axis is B d / δ: a range limit is a disparity limit.
-        rig = pair.rig
-        scale = rig.baseline * rig.focal_length
-        limit = max(config.min_disparity_px, scale / config.max_range_m)
-        small = result.disparity < limit
-        self._count_invalid('too_far', valid & small)
-        valid &= ~small
-        if config.min_range_m > 0.0:
-            large = result.disparity > scale / config.min_range_m
-            self._count_invalid('too_near', valid & large)
-            valid &= ~large
+        remaining = result.valid
+        self._count_invalid('non_positive_disparity', finite & ~remaining)
+        self._count_invalid('epipolar_error', remaining & ~within_epipolar)
+        remaining = remaining & within_epipolar
+        self._count_invalid('too_far', remaining & (disparity < low))
+        self._count_invalid('too_near', remaining & (disparity > high))
         return valid
 
     def _count_invalid(self, reason, mask):
@@ -471,8 +479,34 @@ class TriangulationNode(Node):
         super().destroy_node()
 
 
+# glibc mallopt parameters (malloc.h).
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+
+
+def retain_freed_memory(mmap_threshold=32 * 2 ** 20, trim_threshold=128 * 2 ** 20):
+    """
+    Make glibc keep freed memory for reuse instead of returning it at once.
+
+    Every message allocates buffers of a few hundred kB to MB (the incoming
+    cloud, the output cloud); above glibc's mmap threshold each is mapped
+    anew and page-faulted on every message. Raising the thresholds, as ROS 2
+    real-time guides recommend, lets the process reuse its heap. Process-wide,
+    so only the node's ``main`` calls it. Returns whether it took effect
+    (False where the C library is not glibc).
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6')
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, int(mmap_threshold))) and \
+        bool(mallopt(_M_TRIM_THRESHOLD, int(trim_threshold)))
+
+
 def main(args=None):
     """Run the node until shutdown (``ros2 run stereo_normal_ros triangulation_node``)."""
+    retain_freed_memory()
     rclpy.init(args=args)
     node = None
     try:

@@ -276,7 +276,7 @@ def test_range_limits_reject_too_near_and_too_far_points(harness):
     assert not result.successful and 'must be less than max_range_m' in result.reason
 
 
-def test_correction_with_too_few_marks_or_cameras_fails_with_the_reason(harness):
+def test_correction_with_too_few_marks_fails_with_the_reason(harness):
     assert harness.send_camera_info()
     marks = np.array([[5.0, 0.3, 0.2], [7.0, -0.5, 0.6]])
     harness.wait_for_subscribers(harness.observations_pub)
@@ -288,6 +288,10 @@ def test_correction_with_too_few_marks_or_cameras_fails_with_the_reason(harness)
     # Nothing was applied.
     assert list(harness.node.get_parameter('cameras.top.principal_point_correction').value) \
         == [0.0, 0.0]
+
+
+def test_correction_on_a_two_camera_rig_fails_with_the_reason():
+    # Its own test: two nodes of one name in the domain would share the service.
     two = Harness({'camera_names': ['left', 'right']})
     try:
         response = two.call('correct_principal_points')
@@ -334,3 +338,11 @@ def test_a_camera_info_baseline_that_disagrees_with_the_centres_is_warned_about(
     truth = scene(10)
     [out] = harness.send_pairs(keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT)))
     np.testing.assert_allclose(read_points(out)[:, :3], truth, rtol=2e-5, atol=2e-4)
+
+
+def test_the_node_process_keeps_freed_memory_for_reuse():
+    import platform
+    from stereo_normal_ros.node import retain_freed_memory
+    # glibc on Linux (this machine, and a robot's Ubuntu): mallopt accepts both settings.
+    assert platform.libc_ver()[0] == 'glibc'
+    assert retain_freed_memory() is True
