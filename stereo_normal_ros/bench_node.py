@@ -10,8 +10,8 @@ subprocess of its own so that neither shares the measurer's GIL: a bare
 rclpy relay (subscribe a PointCloud2, publish a PointCloud2 of the size the
 node publishes, 20 bytes per pair, with the input's stamp) and the real
 ``stereo_normal_triangulation`` node. Both spin with ``rclpy.spin`` (a
-SingleThreadedExecutor), subscribe reliable with the same depth and publish
-reliable with depth 10 (the node's ``points`` publisher); the measurer uses
+SingleThreadedExecutor), subscribe and publish reliable with the same depth
+(the node's ``keypoint_qos_depth`` sets both of its ends); the measurer uses
 the same publisher and raw subscription for both. For each size N (keypoint
 clouds of N simulated pairs, 16 bytes per pair), rounds alternate between
 the two SUTs (relay first in even repeats, node first in odd ones):
@@ -66,11 +66,9 @@ DEFAULT_PAIRS = (1000, 10000, 100000)
 DEFAULT_MESSAGES = 200
 DEFAULT_REPEAT = 3
 DEFAULT_WINDOW = 4
-#: History depth of both SUTs' input subscriptions (the node's default
-#: ``keypoint_qos_depth``) and of the measurer's publishers and subscriptions.
+#: History depth of both SUTs' input subscriptions and output publishers (the
+#: node's default ``keypoint_qos_depth``) and of the measurer's endpoints.
 DEFAULT_DEPTH = 10
-#: Depth of the SUTs' output publishers: the node's ``points`` publisher.
-OUTPUT_DEPTH = 10
 INPUT_BYTES_PER_PAIR = 16
 OUTPUT_BYTES_PER_PAIR = 20
 #: Issue 5's targets: node throughput >= 85 % of the relay's, p99 <= 1.3 x.
@@ -406,7 +404,9 @@ def _relay_node(input_topic, output_topic, depth):
     from std_msgs.msg import Header
 
     node = Node('bench_relay')
-    publisher = node.create_publisher(PointCloud2, output_topic, OUTPUT_DEPTH)
+    # Like the node: the output keeps as many messages as the input.
+    publisher = node.create_publisher(PointCloud2, output_topic, QoSProfile(
+        depth=depth, reliability=ReliabilityPolicy.RELIABLE))
     fields = [PointField(name=name, offset=4 * k, datatype=PointField.FLOAT32, count=1)
               for k, name in enumerate(_OUTPUT_FIELDS)]
     zero = array.array('B', b'\0')

@@ -94,7 +94,8 @@ _PARAMETERS = {
     'normal_tolerance': (1e-6, _descriptor(
         'largest |cos| between a base and the optical axis', floating=(0.0, 0.5))),
     'keypoint_qos_depth': (10, _descriptor(
-        'history depth of the reliable keypoint_pairs subscription', read_only=True,
+        'history depth of the reliable keypoint_pairs subscription and of the points '
+        'publisher (a recorder may fall as far behind)', read_only=True,
         integer=(1, 100000))),
     'reference_observations_file': ('', _descriptor(
         'YAML file of reference observations (the correct-principal-points format) loaded '
@@ -145,7 +146,7 @@ class TriangulationNode(Node):
 
         depth = int(self._value('keypoint_qos_depth'))
         reliable = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
-        self._points_pub = self.create_publisher(PointCloud2, 'points', 10)
+        self._points_pub = self.create_publisher(PointCloud2, 'points', reliable)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         for camera in self._camera_names:
             self.create_subscription(
