@@ -25,6 +25,7 @@ import numpy as np
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult)
 import rclpy
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -148,11 +149,14 @@ class TriangulationNode(Node):
         reliable = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
         self._points_pub = self.create_publisher(PointCloud2, 'points', reliable)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # A best-effort, volatile subscription matches every publisher: it needs
+        # no incompatible-QoS handlers, each of which the executor would poll.
+        quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
         for camera in self._camera_names:
             self.create_subscription(
                 CameraInfo, f'{camera}/camera_info',
                 lambda msg, camera=camera: self._guarded(self._on_camera_info, msg, camera),
-                qos_profile_sensor_data)
+                qos_profile_sensor_data, event_callbacks=quiet)
         self.create_subscription(PointCloud2, 'keypoint_pairs',
                                  lambda msg: self._guarded(self._on_keypoints, msg), reliable)
         self.create_subscription(
