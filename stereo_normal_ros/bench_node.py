@@ -768,12 +768,14 @@ class _Session:
 # Stages of a message's way through a SUT, found in its cProfile statistics by
 # (file name suffix, function name); '' matches built-ins.
 _PROFILE_FUNCTIONS = {
-    'take': ('', 'take_message'),
+    # Python-level wrappers where there is one: Python 3.12's profiler does
+    # not see calls into pybind11 functions.
+    'take': ('executors.py', '_take_subscription'),
     'read': ('conversions.py', 'read_keypoint_pairs'),
     'triangulate': ('geometry.py', 'triangulate'),
     'validate': ('node.py', '_validate'),
     'build': ('conversions.py', 'make_point_cloud'),
-    'publish': ('', 'publish'),
+    'publish': ('publisher.py', 'publish'),
     'node_callback': ('node.py', '_on_keypoints'),
     'relay_callback': ('bench_node.py', 'relay'),
     'spin_once': ('executors.py', '_spin_once_impl'),
@@ -811,7 +813,10 @@ def _profile_stages(path):
         'validate': totals['validate'], 'build': totals['build'],
         'publish': totals['publish'],
         'other_callback': max(0.0, callback - inside),
-        'executor': max(0.0, totals['spin_once'] - totals['wait'] - totals['take'] - callback),
+        # The wait is only visible where the profiler sees pybind11 calls (3.11);
+        # elsewhere the executor's own time cannot be told from idle waiting.
+        'executor': max(0.0, totals['spin_once'] - totals['wait'] - totals['take'] - callback)
+        if totals['wait'] > 0.0 else None,
         'calls': calls,
     }
 
@@ -991,12 +996,16 @@ def profile(pairs=DEFAULT_PAIRS, *, messages=DEFAULT_MESSAGES, window=DEFAULT_WI
             if not stages or not stages['calls']:
                 raise BenchError(f'no profile of the {kind} for {size} pairs')
             row = {'pairs': size, 'sut': kind, 'messages': stages['calls']}
-            row.update({f'{stage}_ms': 1e3 * stages[stage] / stages['calls']
-                        for stage in PROFILE_STAGES})
+            row.update({f'{stage}_ms': None if stages[stage] is None else
+                        1e3 * stages[stage] / stages['calls'] for stage in PROFILE_STAGES})
             rows.append(row)
             log(f'{size:>7} pairs, {kind:<5}: ' + ', '.join(
-                f'{stage} {row[stage + "_ms"]:.3f}' for stage in PROFILE_STAGES) + ' ms')
+                f'{stage} {_ms_text(row[stage + "_ms"])}' for stage in PROFILE_STAGES) + ' ms')
     return rows
+
+
+def _ms_text(value):
+    return '-' if value is None else f'{value:.3f}'
 
 
 def format_profile(rows):
@@ -1018,8 +1027,9 @@ def format_profile(rows):
     lines = [header]
     for row in rows:
         values = [row[f'{stage}_ms'] for stage in PROFILE_STAGES]
+        known = sum(v for v in values if v is not None)
         lines.append(f'{row["pairs"]:>7} {row["sut"]:<5} '
-                     + ' '.join(f'{v:>14.3f}' for v in values) + f' {sum(values):>8.3f}')
+                     + ' '.join(f'{_ms_text(v):>14}' for v in values) + f' {known:>8.3f}')
     lines.append('ms per message under cProfile (its per-call overhead inflates Python-level '
                  'stages: compare proportions)')
     return '\n'.join(lines)
