@@ -60,6 +60,7 @@ import time
 
 import numpy as np
 
+from stereo_normal_ros.arguments import non_negative_float, positive_int
 from stereo_normal_ros.demo import configure_ros_environment, default_config_file
 
 DEFAULT_PAIRS = (1000, 10000, 100000)
@@ -101,28 +102,21 @@ _STAMP_OFFSET = 4
 _CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
 
 
+def _check_stream(pairs, messages, window, depth):
+    """Validate the stream arguments of bench-node; return the sizes as ints."""
+    pairs = [int(n) for n in pairs]
+    if not pairs or min(pairs) < 1:
+        raise ValueError(f'--pairs must be positive, got {pairs}')
+    if messages < 1:
+        raise ValueError(f'--messages must be >= 1, got {messages}')
+    if not 1 <= window <= depth:
+        raise ValueError(f'--window must be in [1, depth {depth}] so that no history '
+                         f'overflows, got {window}')
+    return pairs
+
+
 class BenchError(RuntimeError):
     """A benchmark that could not run (a SUT did not start, answer or stop)."""
-
-
-def _positive_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f'must be a positive integer, got {text!r}')
-    return value
-
-
-def _non_negative_float(text):
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not value >= 0.0 or not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f'must be a number >= 0, got {text!r}')
-    return value
 
 
 def register(subparsers):
@@ -132,16 +126,16 @@ def register(subparsers):
         description='Run a bare rclpy relay and the triangulation node, each in a subprocess, '
                     'on the same stream of keypoint clouds over localhost DDS; print '
                     'messages per second and p50/p99 latency of both.')
-    parser.add_argument('--pairs', type=_positive_int, nargs='+', default=list(DEFAULT_PAIRS),
+    parser.add_argument('--pairs', type=positive_int, nargs='+', default=list(DEFAULT_PAIRS),
                         metavar='N', help='pairs per message, one row each (default: '
                         + ' '.join(str(n) for n in DEFAULT_PAIRS) + ')')
-    parser.add_argument('--messages', type=_positive_int, default=DEFAULT_MESSAGES,
+    parser.add_argument('--messages', type=positive_int, default=DEFAULT_MESSAGES,
                         metavar='M', help='messages per round and phase (default: '
                         f'{DEFAULT_MESSAGES})')
-    parser.add_argument('--repeat', type=_positive_int, default=DEFAULT_REPEAT,
+    parser.add_argument('--repeat', type=positive_int, default=DEFAULT_REPEAT,
                         help=f'rounds per SUT and size; medians reported (default: '
                         f'{DEFAULT_REPEAT})')
-    parser.add_argument('--window', type=_positive_int, default=DEFAULT_WINDOW,
+    parser.add_argument('--window', type=positive_int, default=DEFAULT_WINDOW,
                         help='messages in flight in the throughput phase (default: '
                         f'{DEFAULT_WINDOW})')
     parser.add_argument('--profile', action='store_true',
@@ -156,20 +150,20 @@ def register(subparsers):
         description='Publish a long stream of keypoint clouds to the triangulation node '
                     '(a subprocess) faster than real time; report its resident memory '
                     'over time and whether every message came back once, in order.')
-    parser.add_argument('--messages', type=_positive_int, default=DEFAULT_SOAK_MESSAGES,
+    parser.add_argument('--messages', type=positive_int, default=DEFAULT_SOAK_MESSAGES,
                         metavar='M', help=f'messages (default: {DEFAULT_SOAK_MESSAGES})')
-    parser.add_argument('--pairs', type=_positive_int, default=DEFAULT_SOAK_PAIRS,
+    parser.add_argument('--pairs', type=positive_int, default=DEFAULT_SOAK_PAIRS,
                         metavar='N', help=f'pairs per message (default: {DEFAULT_SOAK_PAIRS})')
-    parser.add_argument('--rate', type=_non_negative_float, default=DEFAULT_SOAK_RATE_HZ,
+    parser.add_argument('--rate', type=non_negative_float, default=DEFAULT_SOAK_RATE_HZ,
                         metavar='HZ', help='messages per second, open loop; 0: as fast as '
                         f'the node answers (default: {DEFAULT_SOAK_RATE_HZ:g})')
-    parser.add_argument('--depth', type=_positive_int, default=DEFAULT_SOAK_DEPTH,
+    parser.add_argument('--depth', type=positive_int, default=DEFAULT_SOAK_DEPTH,
                         help='keypoint_qos_depth of the node and depth of the measurer '
                         f'(default: {DEFAULT_SOAK_DEPTH})')
     parser.add_argument('--warmup', type=int, default=DEFAULT_SOAK_WARMUP,
                         help='messages before the RSS counts as warmed up (default: '
                         f'{DEFAULT_SOAK_WARMUP}, at most a fifth of --messages)')
-    parser.add_argument('--sample-every', type=_positive_int,
+    parser.add_argument('--sample-every', type=positive_int,
                         default=DEFAULT_SOAK_SAMPLE_EVERY,
                         help=f'messages between RSS samples (default: '
                         f'{DEFAULT_SOAK_SAMPLE_EVERY})')
@@ -435,7 +429,7 @@ def _relay_main(argv=None):
     parser = argparse.ArgumentParser(prog='python -m stereo_normal_ros.bench_node relay')
     parser.add_argument('--input', required=True)
     parser.add_argument('--output', required=True)
-    parser.add_argument('--depth', type=_positive_int, default=DEFAULT_DEPTH)
+    parser.add_argument('--depth', type=positive_int, default=DEFAULT_DEPTH)
     args = parser.parse_args(argv)
     configure_ros_environment()
     import rclpy
@@ -868,14 +862,9 @@ def bench(pairs=DEFAULT_PAIRS, *, messages=DEFAULT_MESSAGES, repeat=DEFAULT_REPE
         If a SUT does not start, answer or stop.
 
     """
-    pairs = [int(n) for n in pairs]
-    if not pairs or min(pairs) < 1:
-        raise ValueError(f'--pairs must be positive, got {pairs}')
-    if messages < 1 or repeat < 1:
-        raise ValueError(f'--messages and --repeat must be >= 1, got {messages}, {repeat}')
-    if not 1 <= window <= depth:
-        raise ValueError(f'--window must be in [1, depth {depth}] so that no history '
-                         f'overflows, got {window}')
+    pairs = _check_stream(pairs, messages, window, depth)
+    if repeat < 1:
+        raise ValueError(f'--repeat must be >= 1, got {repeat}')
     configure_ros_environment()
     log = log or (lambda text: None)
     kinds = ('relay', 'node')
@@ -974,10 +963,7 @@ def profile(pairs=DEFAULT_PAIRS, *, messages=DEFAULT_MESSAGES, window=DEFAULT_WI
         If a SUT does not start, answer or stop.
 
     """
-    pairs = [int(n) for n in pairs]
-    if not pairs or min(pairs) < 1 or messages < 1 or not 1 <= window <= depth:
-        raise ValueError('--pairs and --messages must be positive and --window in '
-                         f'[1, {depth}]')
+    pairs = _check_stream(pairs, messages, window, depth)
     configure_ros_environment()
     log = log or (lambda text: None)
     kinds = ('relay', 'node')

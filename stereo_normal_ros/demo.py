@@ -23,7 +23,6 @@ Every rclpy process it starts stays on this machine:
 own (from the process id when unset) are set before rclpy is imported.
 """
 
-import argparse
 import json
 import math
 import os
@@ -35,6 +34,8 @@ import sys
 import time
 
 import numpy as np
+
+from stereo_normal_ros.arguments import positive_int
 
 DEFAULT_OUTPUT = 'demo_output'
 BAG_NAME = 'demo_bag'
@@ -70,16 +71,6 @@ class DemoError(Exception):
     """An expected failure of the demo (the node did not come up, a call failed)."""
 
 
-def _positive_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f'must be a positive integer, got {text!r}')
-    return value
-
-
 def register(subparsers):
     """Add the ``demo`` command to a sub-parser collection."""
     parser = subparsers.add_parser(
@@ -89,9 +80,9 @@ def register(subparsers):
                     'correction against the truth, and write a bag and a plot.')
     parser.add_argument('--output', type=pathlib.Path, default=pathlib.Path(DEFAULT_OUTPUT),
                         help=f'output folder (default: ./{DEFAULT_OUTPUT})')
-    parser.add_argument('--frames', type=_positive_int, default=10,
+    parser.add_argument('--frames', type=positive_int, default=10,
                         help='frames of keypoint pairs (default: 10)')
-    parser.add_argument('--pairs', type=_positive_int, default=2000,
+    parser.add_argument('--pairs', type=positive_int, default=2000,
                         help='keypoint pairs per frame (default: 2000)')
     parser.add_argument('--seed', type=int, default=0, help='random seed (default: 0)')
     parser.set_defaults(func=run)
