@@ -9,6 +9,7 @@ models of the triangulating pair, and trusts what comes back.
 """
 
 from dataclasses import dataclass
+import math
 import types
 
 import numpy as np
@@ -16,7 +17,7 @@ import numpy as np
 from stereo_normal_ros.geometry import NormalStereoRig
 
 __all__ = ['NodeConfig', 'PairGeometry', 'build_pair', 'config_from_parameters',
-           'pair_referenced_corrections']
+           'pair_referenced_corrections', 'principal_point']
 
 
 def _frozen_vector(value, size, name):
@@ -118,8 +119,10 @@ def config_from_parameters(values):
                              f'{name!r}, base frame, metres)')
         positions[name] = _frozen_vector(values[key], 3, key)
         key = f'cameras.{name}.principal_point_override'
-        override = values.get(key) or []
-        overrides[name] = _frozen_vector(override, 2, key) if len(override) else None
+        # Unset: [] or the declared default [nan] (a parameter cannot be None).
+        override = list(values.get(key) or [])
+        unset = not override or (len(override) == 1 and math.isnan(override[0]))
+        overrides[name] = None if unset else _frozen_vector(override, 2, key)
         key = f'cameras.{name}.principal_point_correction'
         corrections[name] = _frozen_vector(values.get(key) or [0.0, 0.0], 2, key)
     tolerance = float(values['normal_tolerance'])

@@ -328,8 +328,7 @@ def _kernel_matrices(rig, principal_point_1, principal_point_2):
     return stage_1, stage_2
 
 
-def _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed,
-                principal_points=(_ZERO2, _ZERO2)):
+def _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed, principal_points):
     """
     Evaluate (18) block by block into the given outputs.
 

@@ -187,10 +187,6 @@ class TriangulationNode(Node):
         values = {name: self._value(name) for name in self._declared}
         for parameter in changes:
             values[parameter.name] = parameter.value
-        for key, value in list(values.items()):
-            if key.endswith('.principal_point_override') and value is not None and \
-                    not np.all(np.isfinite(value)):
-                values[key] = []
         return values
 
     def _on_set_parameters(self, parameters):

@@ -3,6 +3,7 @@
 """Integration tests: the real node over real rclpy on localhost DDS."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -346,3 +347,18 @@ def test_the_node_process_keeps_freed_memory_for_reuse():
     # glibc on Linux (this machine, and a robot's Ubuntu): mallopt accepts both settings.
     assert platform.libc_ver()[0] == 'glibc'
     assert retain_freed_memory() is True
+
+
+def test_a_principal_point_override_replaces_camera_info(harness):
+    assert harness.send_camera_info()
+    truth = scene(20)
+    shifted = pixels(truth, LEFT, centre=(650.0, 355.0))
+    [result] = harness.node.set_parameters(
+        [Parameter('cameras.left.principal_point_override', value=[650.0, 355.0])])
+    assert result.successful
+    [out] = harness.send_pairs(keypoint_cloud(shifted, pixels(truth, RIGHT)))
+    np.testing.assert_allclose(read_points(out)[:, :3], truth, rtol=2e-5, atol=2e-4)
+    [result] = harness.node.set_parameters(
+        [Parameter('cameras.left.principal_point_override', value=[650.0, math.nan])])
+    assert not result.successful
+    assert 'cameras.left.principal_point_override must be 2 finite numbers' in result.reason
