@@ -291,10 +291,11 @@ class TriangulationNode(Node):
                              out=columns[:, 0:3], disparity_out=columns[:, 3],
                              epipolar_error_out=columns[:, 4])
         valid = self._validate(pair, result)
-        if config.drop_invalid:
-            columns = columns[valid]
-        else:
-            columns[~valid, 0:3] = np.nan
+        if not valid.all():
+            if config.drop_invalid:
+                columns = columns[valid]
+            else:
+                columns[~valid, 0:3] = np.nan
         header = Header(stamp=msg.header.stamp, frame_id=config.base_frame)
         self._points_pub.publish(make_point_cloud(header, columns, POINT_FIELDS))
         self._counts['messages_published'] += 1
