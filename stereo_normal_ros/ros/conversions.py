@@ -48,6 +48,7 @@ __all__ = [
     'KEYPOINT_PAIR_FIELDS',
     'camera_model_from_info',
     'make_point_cloud',
+    'read_keypoint_block',
     'read_keypoint_pairs',
     'read_reference_observations',
     'rectified_intrinsics',
@@ -220,27 +221,39 @@ def _field_view(msg, field, dtype):
         offset=field.offset, strides=(msg.row_step, msg.point_step))
 
 
-def _read_columns(msg, fields, dtypes):
+def _column_plan(msg, fields, dtypes):
     """
-    Return the named fields as one read-only (N, k) array, N = height * width.
+    Return how `_read_columns` reads these fields: ``(out_dtype, view)``.
 
-    A zero-copy view of `msg.data` when the fields share a dtype, lie next to
-    each other in the order asked and rows carry no padding (or height is 1);
-    otherwise one copy. The dtype is float32 when every field is FLOAT32,
-    float64 otherwise.
+    ``view`` is true when the fields share a dtype, lie next to each other in
+    the order asked and rows carry no padding (or height is 1): then the
+    columns are a zero-copy view of the data.
     """
-    count = msg.height * msg.width
     out_dtype = np.dtype(np.float32 if all(d.itemsize == 4 for d in dtypes) else np.float64)
-    if count == 0:
-        columns = np.empty((0, len(fields)), dtype=out_dtype)
-        columns.flags.writeable = False
-        return columns
     itemsize = dtypes[0].itemsize
     adjacent = all(
         dtype == dtypes[0] and field.offset == fields[0].offset + k * itemsize
         for k, (field, dtype) in enumerate(zip(fields, dtypes)))
     unpadded = msg.height == 1 or msg.row_step == msg.width * msg.point_step
-    if adjacent and unpadded:
+    return out_dtype, adjacent and unpadded
+
+
+def _read_columns(msg, fields, dtypes, plan=None):
+    """
+    Return the named fields as one read-only (N, k) array, N = height * width.
+
+    A zero-copy view of `msg.data` when `_column_plan` says so, otherwise one
+    copy. The dtype is float32 when every field is FLOAT32, float64
+    otherwise. ``plan``: `_column_plan`'s result, if known.
+    """
+    count = msg.height * msg.width
+    out_dtype, view = plan or _column_plan(msg, fields, dtypes)
+    if count == 0:
+        columns = np.empty((0, len(fields)), dtype=out_dtype)
+        columns.flags.writeable = False
+        return columns
+    if view:
+        itemsize = dtypes[0].itemsize
         columns = np.ndarray(
             shape=(count, len(fields)), dtype=dtypes[0], buffer=msg.data,
             offset=fields[0].offset, strides=(msg.point_step, itemsize))
@@ -264,15 +277,63 @@ def _check_names(names, what):
     return names
 
 
+# The last layout read_keypoint_block checked: ((layout, names), plan). A
+# stream repeats its layout from message to message; `CloudView.layout` holds
+# everything the checks read, so an equal key means the same verdict.
+_LAST_PAIR_PLAN = None
+
+
+def read_keypoint_block(msg, fields=KEYPOINT_PAIR_FIELDS):
+    """
+    Read matched keypoint pairs as one (N, 4) array ``[u_left, v_left, u_right, v_right]``.
+
+    What `read_keypoint_pairs` returns, as one block (its two halves): a
+    read-only zero-copy view of the data under the same conditions, else a
+    copy. The layout checks of a `CloudView` (ros/cdr.py) are done once for a
+    stream that repeats its layout.
+
+    Raises
+    ------
+    CloudFormatError, ValueError
+        As `read_keypoint_pairs`.
+
+    """
+    global _LAST_PAIR_PLAN
+    layout = getattr(msg, 'layout', None)
+    key = (layout, fields) if layout is not None and type(fields) is tuple else None
+    last = _LAST_PAIR_PLAN
+    if key is not None and last is not None and last[0] == key:
+        ordered, dtypes, plan = last[1]
+    else:
+        names = _check_names(fields, 'fields')
+        if len(names) != 4:
+            raise ValueError(f'fields must name 4 fields (u_left, v_left, u_right, v_right), '
+                             f'got {len(names)}: {names!r}')
+        found = _find_fields(msg, names)
+        missing = [name for name in names if name not in found]
+        if missing:
+            raise CloudFormatError(
+                'missing_field', f'PointCloud2 has no field '
+                f'{", ".join(repr(name) for name in missing)} '
+                f'(fields present: {_field_names_text(msg)})')
+        ordered = [found[name] for name in names]
+        dtypes = _check_layout(msg, ordered)
+        plan = _column_plan(msg, ordered, dtypes)
+        if key is not None:
+            _LAST_PAIR_PLAN = (key, (ordered, dtypes, plan))
+    return _read_columns(msg, ordered, dtypes, plan)
+
+
 def read_keypoint_pairs(msg, fields=KEYPOINT_PAIR_FIELDS):
     """
     Read matched keypoint pairs from a PointCloud2 (one point per pair).
 
     Parameters
     ----------
-    msg : sensor_msgs.msg.PointCloud2
+    msg : sensor_msgs.msg.PointCloud2 or CloudView
         Little-endian cloud of any height; fields FLOAT32 or FLOAT64 with
-        count 1, any offsets, extra fields ignored, padding allowed.
+        count 1, any offsets, extra fields ignored, padding allowed. A
+        `CloudView` (ros/cdr.py) is a cloud read from its serialized bytes.
     fields : sequence of 4 str
         Names of (u_left, v_left, u_right, v_right), pixels.
 
@@ -298,19 +359,7 @@ def read_keypoint_pairs(msg, fields=KEYPOINT_PAIR_FIELDS):
         If `fields` is not 4 distinct names.
 
     """
-    names = _check_names(fields, 'fields')
-    if len(names) != 4:
-        raise ValueError(f'fields must name 4 fields (u_left, v_left, u_right, v_right), '
-                         f'got {len(names)}: {names!r}')
-    found = _find_fields(msg, names)
-    missing = [name for name in names if name not in found]
-    if missing:
-        raise CloudFormatError(
-            'missing_field', f'PointCloud2 has no field '
-            f'{", ".join(repr(name) for name in missing)} '
-            f'(fields present: {_field_names_text(msg)})')
-    ordered = [found[name] for name in names]
-    columns = _read_columns(msg, ordered, _check_layout(msg, ordered))
+    columns = read_keypoint_block(msg, fields)
     return columns[:, 0:2], columns[:, 2:4]
 
 

@@ -39,10 +39,11 @@ from std_srvs.srv import Trigger
 
 from stereo_normal_ros.core.kernels import (
     NUMBA_UNAVAILABLE, pair_array, SignedPairKernel, triangulate_records, warm_up)
+from stereo_normal_ros.ros.cdr import CloudReader, CloudRecordWriter
 from stereo_normal_ros.ros.config import (
     build_pair, config_from_parameters, principal_point)
 from stereo_normal_ros.ros.conversions import (
-    camera_model_from_info, CloudFormatError, PointCloudWriter, read_keypoint_pairs,
+    camera_model_from_info, CloudFormatError, read_keypoint_block,
     read_reference_observations, rectify_points)
 from stereo_normal_ros.ros.parameters import (
     descriptor as _descriptor, parameter_value, parameter_values)
@@ -231,8 +232,11 @@ class TriangulationNode(Node):
         self._pending_marks = None
         self._jobs = {}
         self._posted = collections.deque()
-        self._output = PointCloudWriter(POINT_FIELDS)
-        self._output_covariance = PointCloudWriter(POINT_FIELDS + COVARIANCE_FIELDS)
+        # The keypoint clouds arrive and the points leave serialized (ros/cdr.py):
+        # no Python message objects on the hot path.
+        self._cloud_reader = CloudReader()
+        self._output = CloudRecordWriter(POINT_FIELDS)
+        self._output_covariance = CloudRecordWriter(POINT_FIELDS + COVARIANCE_FIELDS)
         self._valid = np.empty(0, dtype=np.bool_)
         self._kernel = None
         self._backend = None    # the default: numba where it imports
@@ -258,7 +262,7 @@ class TriangulationNode(Node):
         self._reliable_inputs = [
             self.create_subscription(
                 PointCloud2, 'keypoint_pairs', lambda msg: self._guarded(self._on_keypoints, msg),
-                reliable, event_callbacks=quiet),
+                reliable, event_callbacks=quiet, raw=True),
             self.create_subscription(
                 PointCloud2, 'keypoint_tracks', lambda msg: self._guarded(self._on_tracks, msg),
                 reliable, event_callbacks=quiet),
@@ -617,6 +621,7 @@ class TriangulationNode(Node):
                 self._tracks.rebuild(self._config, self._models)
 
     def _on_keypoints(self, msg):
+        """Answer one keypoint cloud: serialized bytes, or a PointCloud2."""
         self._counts['messages_received'] += 1
         if self._pair is None:
             self._drop('no_rig', self._rig_status)
@@ -624,25 +629,29 @@ class TriangulationNode(Node):
         # One object for the whole message: the kernel carries its rig too.
         kernel = self._kernel
         try:
-            uv_left, uv_right = read_keypoint_pairs(msg)
+            if isinstance(msg, bytes):
+                msg = self._cloud_reader.read(msg)
+            pairs = read_keypoint_block(msg)
         except CloudFormatError as exc:
             self._drop(exc.reason, str(exc))
             return
+        except ValueError as exc:   # bytes that are no PointCloud2
+            self._drop('undecodable', str(exc))
+            return
         config = self._config
-        left, right = config.triangulation_pair
         if not config.keypoints_rectified:
-            uv_left = rectify_points(uv_left, self._models[left])
-            uv_right = rectify_points(uv_right, self._models[right])
-        n = uv_left.shape[0]
+            left, right = config.triangulation_pair
+            pairs = pair_array(rectify_points(pairs[:, 0:2], self._models[left]),
+                               rectify_points(pairs[:, 2:4], self._models[right]))
+        n = pairs.shape[0]
         self._counts['pairs_received'] += n
-        count, dense = self._fill(kernel, uv_left, uv_right, n)
-        self._points_pub.publish(self._writer().message(msg.header.stamp, config.base_frame,
-                                                        count, dense))
+        count, dense = self._fill(kernel, pairs, n)
+        self._points_pub.publish(self._writer().serialized(msg.header.stamp, count, dense))
         self._counts['messages_published'] += 1
 
-    def _fill(self, kernel, uv_left, uv_right, n):
+    def _fill(self, kernel, pairs, n):
         """Triangulate into the output message's buffer; return (points kept, dense)."""
-        columns = self._writer().columns(n)
+        columns = self._writer().columns(self._config.base_frame, n)
         drop = self._config.drop_invalid
         if drop and self._valid.shape[0] < n:
             self._valid = np.empty(n, dtype=np.bool_)
@@ -653,8 +662,8 @@ class TriangulationNode(Node):
         records = np.empty((n, len(POINT_FIELDS)), dtype=np.float32) if covariance \
             else columns
         # One kernel pass: the records, NaN x, y, z where invalid, counts by reason.
-        counts = triangulate_records(kernel, pair_array(uv_left, uv_right), records,
-                                     valid_out=valid, backend=self._backend)
+        counts = triangulate_records(kernel, pairs, records, valid_out=valid,
+                                     backend=self._backend)
         if covariance:
             columns[:, :len(POINT_FIELDS)] = records
         kept, dense = n, True

@@ -88,20 +88,21 @@ def format_soak(result):
 
 
 # Stages of a message's way through a SUT, found in its cProfile statistics by
-# (file name suffix, function name); '' matches built-ins.
+# (file name suffix, function name) pairs; '' matches built-ins.
 _PROFILE_FUNCTIONS = {
     # Python-level wrappers where there is one: Python 3.12's profiler does
     # not see calls into pybind11 functions.
-    'take': ('executors.py', '_take_subscription'),
-    'read': ('conversions.py', 'read_keypoint_pairs'),
+    'take': (('executors.py', '_take_subscription'),),
+    # The node reads the serialized cloud, then its four fields.
+    'read': (('cdr.py', 'read'), ('conversions.py', 'read_keypoint_block')),
     # The kernel triangulates and validates in one pass: one stage.
-    'triangulate': ('kernels.py', 'triangulate_records'),
-    'build': ('conversions.py', 'message'),
-    'publish': ('publisher.py', 'publish'),
-    'node_callback': ('node.py', '_on_keypoints'),
-    'relay_callback': ('bench_relay.py', 'relay'),
-    'spin_once': ('executors.py', '_spin_once_impl'),
-    'wait': ('', 'wait'),
+    'triangulate': (('kernels.py', 'triangulate_records'),),
+    'build': (('cdr.py', 'serialized'),),
+    'publish': (('publisher.py', 'publish'),),
+    'node_callback': (('node.py', '_on_keypoints'),),
+    'relay_callback': (('bench_relay.py', 'relay'),),
+    'spin_once': (('executors.py', '_spin_once_impl'),),
+    'wait': (('', 'wait'),),
 }
 
 
@@ -124,8 +125,9 @@ def profile_stages(path):
     calls = 0
     for (filename, _, function), (_, count, _, cumulative, _) in \
             pstats.Stats(str(path)).stats.items():
-        for stage, (suffix, name) in _PROFILE_FUNCTIONS.items():
-            if _profile_matches(filename, function, suffix, name):
+        for stage, functions in _PROFILE_FUNCTIONS.items():
+            if any(_profile_matches(filename, function, suffix, name)
+                   for suffix, name in functions):
                 totals[stage] += cumulative
                 if stage.endswith('_callback'):
                     calls += count

@@ -101,8 +101,11 @@ def _bad_clouds():
     truncated.data = truncated.data[:-16]
     big = keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT))
     big.is_bigendian = True
+    # Bytes that are no PointCloud2 at all (a writer publishing serialized data).
+    garbage = b'\x00\x01\x00\x00' + bytes(range(7, 40))
     return good, [('missing_field', missing), ('bad_datatype', wrong_type),
-                  ('bad_layout', short), ('bad_layout', truncated), ('big_endian', big)]
+                  ('bad_layout', short), ('bad_layout', truncated), ('big_endian', big),
+                  ('undecodable', garbage)]
 
 
 def test_bad_clouds_are_dropped_with_a_reason_and_the_node_keeps_running(harness):

@@ -19,6 +19,7 @@ import string
 import numpy as np
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 from ros_harness import camera_info, Harness, keypoint_cloud, pixels
 from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
 
@@ -84,6 +85,20 @@ def _keypoint_message(rng):
     msg = keypoint_cloud(uv_left, uv_right, dtype=np.float32 if rng.random() < 0.5
                          else np.float64)
     return _mutate_cloud(msg, rng) if rng.random() < 0.8 else msg
+
+
+def _keypoint_bytes(rng):
+    """Return what the raw keypoint subscription receives: serialized, maybe damaged."""
+    wire = bytearray(serialize_message(_keypoint_message(rng)))
+    what = rng.random()
+    if what < 0.05:
+        del wire[int(rng.integers(0, len(wire))):]                 # truncated
+    elif what < 0.10:
+        for _ in range(int(rng.integers(1, 4))):                  # bytes flipped
+            wire[int(rng.integers(0, len(wire)))] = int(rng.integers(0, 256))
+    elif what < 0.12:
+        wire = bytearray(rng.bytes(int(rng.integers(0, 200))))     # not CDR at all
+    return bytes(wire)
 
 
 def _observation_message(rng):
@@ -203,7 +218,7 @@ def test_the_node_survives_10000_random_malformed_inputs(tmp_path):
         refused = 0
         for index, kind in enumerate(kinds):
             if kind == 'keypoint_pairs':
-                callbacks['keypoint_pairs'](_keypoint_message(rng))
+                callbacks['keypoint_pairs'](_keypoint_bytes(rng))
             elif kind == 'reference_observations':
                 callbacks['reference_observations'](_observation_message(rng))
             elif kind == 'camera_info':
