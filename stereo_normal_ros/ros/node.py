@@ -259,10 +259,11 @@ class TriangulationNode(Node):
                 CameraInfo, f'{camera}/camera_info',
                 lambda msg, camera=camera: self._guarded(self._on_camera_info, msg, camera),
                 qos_profile_sensor_data, event_callbacks=quiet)
+        self._drain_limit = depth
         self._reliable_inputs = [
             self.create_subscription(
-                PointCloud2, 'keypoint_pairs', lambda msg: self._guarded(self._on_keypoints, msg),
-                reliable, event_callbacks=quiet, raw=True),
+                PointCloud2, 'keypoint_pairs', self._on_keypoint_stream, reliable,
+                event_callbacks=quiet, raw=True),
             self.create_subscription(
                 PointCloud2, 'keypoint_tracks', lambda msg: self._guarded(self._on_tracks, msg),
                 reliable, event_callbacks=quiet),
@@ -619,6 +620,29 @@ class TriangulationNode(Node):
                 self._rebuild()
             else:
                 self._tracks.rebuild(self._config, self._models)
+
+    def _on_keypoint_stream(self, msg):
+        """
+        Answer a keypoint cloud, then those that arrived meanwhile (up to the depth).
+
+        Each executor round costs more than a cloud of a thousand pairs (it
+        rebuilds and scans the wait set of every entity). When clouds queue
+        up (a bag replayed faster than real time, a burst) they are taken
+        here, in order, as rclpy's own ``wait_for_message`` takes a message;
+        at most ``keypoint_qos_depth`` per round, so the other callbacks
+        still run between rounds.
+        """
+        self._guarded(self._on_keypoints, msg)
+        subscription = self._reliable_inputs[0]
+        for _ in range(self._drain_limit - 1):
+            try:
+                with subscription.handle:
+                    taken = subscription.handle.take_message(PointCloud2, True)
+            except Exception:   # noqa: B902 - destroyed at shutdown: the executor stops too
+                return
+            if taken is None:
+                return
+            self._guarded(self._on_keypoints, taken[0])
 
     def _on_keypoints(self, msg):
         """Answer one keypoint cloud: serialized bytes, or a PointCloud2."""

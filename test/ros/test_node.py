@@ -4,6 +4,7 @@
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -368,3 +369,54 @@ def test_a_principal_point_override_replaces_camera_info(harness):
         [Parameter('cameras.left.principal_point_override', value=[650.0, math.nan])])
     assert not result.successful
     assert 'cameras.left.principal_point_override must be 2 finite numbers' in result.reason
+
+
+def test_queued_clouds_are_answered_in_order_up_to_the_depth_per_executor_round():
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from ros_harness import config_parameters
+    from stereo_normal_ros.ros.node import TriangulationNode
+
+    depth = 6
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = TriangulationNode(context=context, parameter_overrides=config_parameters(
+        {'keypoint_qos_depth': depth}))
+    client = rclpy.create_node('burst_client', context=context)
+    try:
+        received = []
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        client.create_subscription(PointCloud2, 'points', received.append, reliable)
+        publisher = client.create_publisher(PointCloud2, 'keypoint_pairs', reliable)
+        for camera, info in {'left': camera_info(), 'right': camera_info(0.12),
+                             'top': camera_info()}.items():
+            node._on_camera_info(info, camera)
+        node_executor = SingleThreadedExecutor(context=context)
+        node_executor.add_node(node)
+        client_executor = SingleThreadedExecutor(context=context)
+        client_executor.add_node(client)
+        while publisher.get_subscription_count() == 0 or \
+                node._points_pub.get_subscription_count() == 0:
+            client_executor.spin_once(timeout_sec=0.05)
+            node_executor.spin_once(timeout_sec=0.05)
+        truth = scene(20)
+        # Nine clouds wait in the node's history (depth 6 keeps the last six)
+        # while it does not spin; then two executor rounds.
+        for k in range(depth + 3):
+            publisher.publish(keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT),
+                                             stamp_ns=1000 + k))
+        time.sleep(0.5)
+        node_executor.spin_once(timeout_sec=1.0)
+        assert node.counts()['messages_published'] == depth
+        deadline = time.monotonic() + 5.0
+        while len(received) < depth and time.monotonic() < deadline:
+            client_executor.spin_once(timeout_sec=0.05)
+        # The six newest, each once, in order; the history had dropped the three oldest.
+        assert [m.header.stamp.nanosec for m in received] == list(range(1003, 1000 + depth + 3))
+        node_executor.spin_once(timeout_sec=0.2)
+        assert node.counts()['messages_published'] == depth
+    finally:
+        node.destroy_node()
+        client.destroy_node()
+        rclpy.shutdown(context=context)
