@@ -9,8 +9,9 @@ One measuring process (this one) and two systems under test (SUT), each a
 subprocess of its own so that neither shares the measurer's GIL: a bare
 rclpy relay (subscribe a PointCloud2, publish a PointCloud2 of the size the
 node publishes, 20 bytes per pair, with the input's stamp) and the real
-``stereo_normal_triangulation`` node. Both spin with ``rclpy.spin`` (a
-SingleThreadedExecutor), subscribe and publish reliable with the same depth
+``stereo_normal_triangulation`` node. Both spin a SingleThreadedExecutor
+(the relay under ``rclpy.spin``, the node in its own ``spin_once`` loop,
+``ros/runtime.py``), subscribe and publish reliable with the same depth
 (the node's ``keypoint_qos_depth`` sets both of its ends); the measurer uses
 the same publisher and raw subscription for both. For each size N (keypoint
 clouds of N simulated pairs, 16 bytes per pair), rounds alternate between
