@@ -39,7 +39,7 @@ from stereo_normal_ros.ros.image_conversions import image_to_gray, ImageFormatEr
 from stereo_normal_ros.ros.matcher_config import (
     matcher_config_from_parameters, MATCHER_SETTINGS)
 from stereo_normal_ros.ros.parameters import (
-    descriptor as _descriptor, parameter_value, parameter_values)
+    declare_parameters, descriptor as _descriptor, parameter_value, parameter_values)
 from stereo_normal_ros.ros.runtime import run_node
 from stereo_normal_ros.ros.synchronizer import ExactTimeSynchronizer
 
@@ -125,14 +125,13 @@ class MatcherNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self._declared = list(_PARAMETERS)
-        for name, (default, descriptor) in _PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor)
+        declare_parameters(self, _PARAMETERS.items())
         self._camera_names = tuple(self._value('camera_names') or ())
-        for camera in self._camera_names:
-            name = f'cameras.{camera}.position'
-            self.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY, _descriptor(
-                f'projection centre of camera {camera}, base frame, m'))
-            self._declared.append(name)
+        positions = [(f'cameras.{camera}.position', (Parameter.Type.DOUBLE_ARRAY, _descriptor(
+            f'projection centre of camera {camera}, base frame, m')))
+            for camera in self._camera_names]
+        declare_parameters(self, positions)
+        self._declared.extend(name for name, _ in positions)
         self._config = matcher_config_from_parameters(self._parameter_values())
         self._build_matchers()
         # OpenCV releases the GIL: the cameras' features are detected in parallel.

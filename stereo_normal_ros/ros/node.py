@@ -29,7 +29,7 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.exceptions import InvalidParameterTypeException, ParameterNotDeclaredException
+from rclpy.exceptions import ParameterNotDeclaredException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
@@ -46,7 +46,7 @@ from stereo_normal_ros.ros.conversions import (
     camera_model_from_info, CloudFormatError, read_keypoint_block,
     read_reference_observations, rectify_points)
 from stereo_normal_ros.ros.parameters import (
-    descriptor as _descriptor, parameter_value, parameter_values)
+    coerced, declare_parameters, descriptor as _descriptor, parameter_value, parameter_values)
 from stereo_normal_ros.ros.runtime import run_node
 from stereo_normal_ros.ros.tracks import (
     add_pair_covariance, COVARIANCE_FIELDS, track_config_from_parameters, TrackHandler)
@@ -58,9 +58,6 @@ _LOG_THROTTLE_S = 5.0
 # Observation files up to this size are read and checked while the parameter
 # update waits (a few ms); larger ones load in a worker process.
 SYNC_OBSERVATIONS_FILE_BYTES = 256 * 1024
-_ARRAY_TYPES = (Parameter.Type.BYTE_ARRAY, Parameter.Type.BOOL_ARRAY,
-                Parameter.Type.INTEGER_ARRAY, Parameter.Type.DOUBLE_ARRAY,
-                Parameter.Type.STRING_ARRAY)
 
 
 # name: (default or type, descriptor); declared once, at start-up, in this order.
@@ -202,14 +199,14 @@ class TriangulationNode(Node):
     def __init__(self, *, warm_up_kernel=True, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self._declared = list(_PARAMETERS)
-        self._declare_all(_PARAMETERS.items())
+        declare_parameters(self, _PARAMETERS.items())
         self._camera_names = tuple(self._value('camera_names') or ())
         for camera in self._camera_names:
             names = []
             for key, (default, text) in _CAMERA_PARAMETERS.items():
                 names.append((f'cameras.{camera}.{key}',
                               (default, _descriptor(text.format(name=camera)))))
-            self._declare_all(names)
+            declare_parameters(self, names)
             self._declared.extend(name for name, _ in names)
         values = self._parameter_values()
         self._config = config_from_parameters(values)
@@ -318,22 +315,6 @@ class TriangulationNode(Node):
 
     # -- parameters -------------------------------------------------------
 
-    def _declare_all(self, items):
-        """Declare parameters; a params-file value of the wrong type is one ValueError."""
-        overrides = getattr(self, '_parameter_overrides', {})
-        for name, (default, descriptor) in items:
-            declared = default if isinstance(default, Parameter.Type) else \
-                Parameter.Type.from_parameter_value(default)
-            if name in overrides:
-                overrides[name] = _coerced(overrides[name], declared)
-            try:
-                self.declare_parameter(name, default, descriptor)
-            except InvalidParameterTypeException:
-                given = overrides.get(name)
-                raise ValueError(
-                    f'parameter {name} must be {_type_text(declared)}, got '
-                    f'{given.value!r} ({_type_text(given.type_)})') from None
-
     def _value(self, name):
         return parameter_value(self, name)
 
@@ -366,7 +347,7 @@ class TriangulationNode(Node):
             parameter = Parameter.from_parameter_msg(message)
             if self.has_parameter(parameter.name):
                 declared = Parameter.Type(self.describe_parameter(parameter.name).type)
-                parameter = _coerced(parameter, declared)
+                parameter = coerced(parameter, declared)
             parameters.append(parameter)
         if len(parameters) > 1 and all(self.has_parameter(p.name) for p in parameters):
             together = self.set_parameters_atomically(parameters)
@@ -957,31 +938,6 @@ class TriangulationNode(Node):
         else:   # after a signal the context is gone, and /rosout with it
             print(f'[{NODE_NAME}] {text}', file=sys.stderr)
         super().destroy_node()
-
-
-def _type_text(parameter_type):
-    return {Parameter.Type.DOUBLE: 'a number', Parameter.Type.INTEGER: 'an integer',
-            Parameter.Type.BOOL: 'true or false', Parameter.Type.STRING: 'a string',
-            Parameter.Type.DOUBLE_ARRAY: 'a list of numbers',
-            Parameter.Type.INTEGER_ARRAY: 'a list of integers',
-            Parameter.Type.STRING_ARRAY: 'a list of strings',
-            Parameter.Type.BOOL_ARRAY: 'a list of true/false',
-            Parameter.Type.NOT_SET: 'not set'}.get(parameter_type, str(parameter_type))
-
-
-def _coerced(parameter, declared):
-    """Return ``parameter`` as the declared type where that loses nothing, else as it is."""
-    given = parameter.type_
-    if given == declared:
-        return parameter
-    value = parameter.value
-    if declared == Parameter.Type.DOUBLE and given == Parameter.Type.INTEGER:
-        return Parameter(parameter.name, declared, float(value))
-    if declared == Parameter.Type.DOUBLE_ARRAY and given == Parameter.Type.INTEGER_ARRAY:
-        return Parameter(parameter.name, declared, [float(v) for v in value])
-    if declared in _ARRAY_TYPES and given in _ARRAY_TYPES and len(value) == 0:
-        return Parameter(parameter.name, declared, [])
-    return parameter
 
 
 def _image_bounds(model, margin):

@@ -2,6 +2,8 @@
 # SPDX-License-Identifier: Apache-2.0
 """The matcher node over real rclpy on localhost DDS: outputs, bad images, QoS, tracks."""
 
+import pathlib
+
 import cv2
 import numpy as np
 from pipeline_harness import camera_info, header, Pipeline, read_cloud, rig_parameters
@@ -12,6 +14,7 @@ from stereo_normal_ros.ros.conversions import read_keypoint_pairs
 from stereo_normal_ros.ros.image_conversions import array_to_image
 from stereo_normal_ros.ros.matcher_node import NODE_NAME, PAIR_FIELDS
 
+CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / 'config'
 BASELINE_M = 0.12
 DISPARITY_PX = 6.0
 
@@ -201,3 +204,35 @@ def test_three_cameras_publish_keypoint_tracks():
                                [focal * BASELINE_M / 2 / depth, -focal * BASELINE_M / depth],
                                atol=0.5)
     assert not msg.is_dense       # NaN where a camera did not see the feature
+
+
+def test_integers_for_floats_are_accepted_and_a_type_mistake_is_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    import yaml
+    params = yaml.safe_load((CONFIG_DIR / 'stereo_normal.yaml').read_text())
+    matcher = params[NODE_NAME]['ros__parameters']
+    # Integers where floats are meant: what a hand-written params file says.
+    matcher['max_disparity_px'] = 200
+    for camera, position in {'left': [1, 1, 1], 'right': [1, -1, 1], 'top': [1, 0, 2]}.items():
+        matcher['cameras'][camera]['position'] = position
+    good = tmp_path / 'integers.yaml'
+    good.write_text(yaml.safe_dump({NODE_NAME: params[NODE_NAME]}))
+    code = ('import sys, rclpy; from stereo_normal_ros.ros.matcher_node import MatcherNode; '
+            'rclpy.init(args=sys.argv); node = MatcherNode(); '
+            "print(node.get_parameter('max_disparity_px').value, "
+            "node.get_parameter('cameras.left.position').value); node.destroy_node()")
+    result = subprocess.run([sys.executable, '-c', code, '--ros-args', '--params-file',
+                             str(good)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert '200.0 [1.0, 1.0, 1.0]' in result.stdout
+    matcher['ratio'] = 'high'
+    bad = tmp_path / 'typo.yaml'
+    bad.write_text(yaml.safe_dump({NODE_NAME: params[NODE_NAME]}))
+    result = subprocess.run(
+        [sys.executable, '-m', 'stereo_normal_ros.ros.matcher_node', '--ros-args',
+         '--params-file', str(bad)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1
+    assert 'Traceback' not in result.stderr
+    assert "parameter ratio must be a number, got 'high' (a string)" in result.stderr
