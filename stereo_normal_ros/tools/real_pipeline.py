@@ -87,6 +87,15 @@ class Pipeline:
     def __init__(self, parameters_file, log_folder, infos):
         self.processes = {}
         self.logs = {}
+        self.context = self.node = self.executor = None
+        try:
+            self._start(parameters_file, log_folder, infos)
+        except BaseException:
+            # Whatever did start (a node process, the client) is stopped again.
+            self.close()
+            raise
+
+    def _start(self, parameters_file, log_folder, infos):
         for name, module in _MODULES.items():
             self.logs[name] = log_folder / f'{name}.log'
             with open(self.logs[name], 'wb') as log:
@@ -231,9 +240,12 @@ class Pipeline:
     def close(self):
         """Shut the client down and stop both nodes; return what went wrong stopping them."""
         try:
-            self.executor.shutdown(timeout_sec=1.0)
-            self.node.destroy_node()
-            self.context.try_shutdown()
+            if self.executor is not None:
+                self.executor.shutdown(timeout_sec=1.0)
+            if self.node is not None:
+                self.node.destroy_node()
+            if self.context is not None:
+                self.context.try_shutdown()
         finally:
             problems = []
             for name, process in self.processes.items():

@@ -213,3 +213,23 @@ def test_the_demo_runs_in_a_free_domain_and_leaves_a_live_node_alone(tmp_path):
         probe.destroy_node()
         rclpy.try_shutdown(context=context)
         assert ros_env.stop_process(live, 10.0) == ''
+
+
+def test_a_pipeline_that_fails_half_way_up_stops_the_node_it_started(tmp_path, monkeypatch):
+    from stereo_normal_ros.tools import real_pipeline
+
+    started = []
+    real_popen = subprocess.Popen
+
+    def popen(command, **kwargs):
+        if started:
+            raise OSError('no second process today')
+        # A stand-in for the first node that would otherwise outlive the failure.
+        started.append(real_popen([sys.executable, '-c', 'import time; time.sleep(60)'],
+                                  **kwargs))
+        return started[-1]
+    monkeypatch.setattr(real_pipeline.subprocess, 'Popen', popen)
+    with pytest.raises(OSError, match='no second process'):
+        real_pipeline.Pipeline(tmp_path / 'unused.yaml', tmp_path, {})
+    assert len(started) == 1
+    assert started[0].poll() is not None, 'the first process was left running'
