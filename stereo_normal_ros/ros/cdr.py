@@ -51,8 +51,8 @@ class CloudView:
     Has the attributes of ``sensor_msgs.msg.PointCloud2`` (``header.stamp.sec``
     and ``nanosec``, ``header.frame_id``, ``height``, ``width``, ``fields``
     with ``name``, ``offset``, ``datatype``, ``count``, ``is_bigendian``,
-    ``point_step``, ``row_step``, ``data``, ``is_dense``), all read-only.
-    ``data`` is a read-only memoryview of the received buffer; ``layout`` is
+    ``point_step``, ``row_step``, ``data``, ``is_dense``); treat them as
+    read-only. ``data`` is a read-only memoryview of the received buffer; ``layout`` is
     a hashable summary of everything but the stamp, frame and data, equal for
     two clouds exactly when their fields and sizes are.
     """
