@@ -13,13 +13,12 @@ import math
 import os
 import pathlib
 import struct
-import subprocess
-import sys
 import tempfile
 import time
 
 import numpy as np
-from stereo_normal_ros.tools.ros_env import child_environment, default_config_file, stop_process
+from stereo_normal_ros.tools.ros_env import (
+    default_config_file, log_tail, start_logged, stop_process)
 
 
 #: History depth of both SUTs' input subscriptions and output publishers (the
@@ -73,11 +72,7 @@ class SutProcess:
                        '-r', f'points:={self.output_topic}']
         if profile:
             command = ['-m', 'cProfile', '-o', str(self.profile_path)] + command
-        command = [sys.executable] + command
-        with open(self.log_path, 'wb') as log:
-            self.process = subprocess.Popen(
-                command, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                env=child_environment())
+        self.process = start_logged(command, self.log_path)
         self.pid = self.process.pid
 
     def check_alive(self):
@@ -88,12 +83,7 @@ class SutProcess:
 
     def log_tail(self, lines=10):
         """Return the end of the process's log."""
-        try:
-            text = self.log_path.read_text(encoding='utf-8', errors='replace')
-        except OSError:
-            return '    (no log)'
-        tail = text.strip().splitlines()[-lines:]
-        return '\n'.join('    ' + line for line in tail) or '    (empty log)'
+        return log_tail(self.log_path, lines)
 
     def cpu_s(self):
         """Return the process's user + system CPU time so far, seconds."""

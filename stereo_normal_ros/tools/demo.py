@@ -40,7 +40,6 @@ import os
 import pathlib
 import secrets
 import shutil
-import subprocess
 import sys
 import time
 
@@ -50,8 +49,8 @@ from stereo_normal_ros.tools.arguments import positive_int
 from stereo_normal_ros.tools.demo_tracks import TrackSteps
 from stereo_normal_ros.tools.dependencies import require
 from stereo_normal_ros.tools.ros_env import (
-    child_environment, configure_ros_environment, default_config_file, domain_note,
-    foreign_participant_ports, stop_process)
+    configure_ros_environment, default_config_file, domain_note, foreign_participant_ports,
+    log_tail, start_logged, stop_process)
 import yaml
 
 DEFAULT_OUTPUT = 'demo_output'
@@ -209,21 +208,9 @@ def _write_node_parameters(config, node_name, path):
 
 def _start_node(params_path, log_path, node_name):
     """Start the node as `node_name` on `params_path`, its output going to `log_path`."""
-    with open(log_path, 'wb') as log:
-        return subprocess.Popen(
-            [sys.executable, '-m', 'stereo_normal_ros.ros.node', '--ros-args',
-             '-r', f'__node:={node_name}', '--params-file', str(params_path)],
-            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-            env=child_environment())
-
-
-def _log_tail(log_path, lines=15):
-    try:
-        text = log_path.read_text(encoding='utf-8', errors='replace')
-    except OSError:
-        return '(no node log)'
-    tail = text.strip().splitlines()[-lines:]
-    return '\n'.join('    ' + line for line in tail) if tail else '    (node log is empty)'
+    return start_logged(['-m', 'stereo_normal_ros.ros.node', '--ros-args',
+                         '-r', f'__node:={node_name}', '--params-file', str(params_path)],
+                        log_path)
 
 
 # --------------------------------------------------------------------------
@@ -358,7 +345,7 @@ class _Session:
         code = self.process.poll()
         if code is not None:
             raise DemoError(f'the node exited with code {code}; its log '
-                            f'({self.log_path}) ends with:\n{_log_tail(self.log_path)}')
+                            f'({self.log_path}) ends with:\n{log_tail(self.log_path, 15)}')
 
     def _spin_until(self, predicate, timeout_s, what):
         """Spin until `predicate()` holds; raise DemoError naming `what` on timeout."""
@@ -368,7 +355,7 @@ class _Session:
             remaining = end - time.monotonic()
             if remaining <= 0.0:
                 raise DemoError(f'timed out waiting for {what}; the node log '
-                                f'({self.log_path}) ends with:\n{_log_tail(self.log_path)}')
+                                f'({self.log_path}) ends with:\n{log_tail(self.log_path, 15)}')
             self.executor.spin_once(timeout_sec=min(0.05, remaining))
 
     def _spin_for(self, seconds):

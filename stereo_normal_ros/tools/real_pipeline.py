@@ -14,12 +14,10 @@ using it.
 """
 
 import copy
-import subprocess
-import sys
 import time
 
 import numpy as np
-from stereo_normal_ros.tools.ros_env import child_environment, stop_process
+from stereo_normal_ros.tools.ros_env import log_tail, start_logged, stop_process
 import yaml
 
 MATCHER_NAME = 'stereo_keypoint_matcher'
@@ -98,12 +96,9 @@ class Pipeline:
     def _start(self, parameters_file, log_folder, infos):
         for name, module in _MODULES.items():
             self.logs[name] = log_folder / f'{name}.log'
-            with open(self.logs[name], 'wb') as log:
-                self.processes[name] = subprocess.Popen(
-                    [sys.executable, '-m', module, '--ros-args', '--params-file',
-                     str(parameters_file)],
-                    stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                    env=child_environment())
+            self.processes[name] = start_logged(
+                ['-m', module, '--ros-args', '--params-file', str(parameters_file)],
+                self.logs[name])
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -152,21 +147,13 @@ class Pipeline:
     def _check_alive(self):
         for name, process in self.processes.items():
             if process.poll() is not None:
-                tail = self.logs[name].read_text(errors='replace').strip().splitlines()[-10:]
                 raise PipelineError(f'{name} exited with code {process.returncode}:\n'
-                                    + '\n'.join('    ' + line for line in tail))
+                                    + log_tail(self.logs[name]))
 
     def log_tails(self, lines=6):
         """Return the last lines of both nodes' logs, indented."""
-        text = []
-        for name, path in self.logs.items():
-            try:
-                tail = path.read_text(errors='replace').strip().splitlines()[-lines:]
-            except OSError:
-                tail = ['(no log)']
-            text.append(f'  {name}:')
-            text += ['    ' + line for line in tail]
-        return '\n'.join(text)
+        return '\n'.join(f'  {name}:\n' + log_tail(path, lines)
+                         for name, path in self.logs.items())
 
     def spin_until(self, predicate, timeout_s, what):
         """Spin until `predicate()`; raise PipelineError naming `what` on timeout."""

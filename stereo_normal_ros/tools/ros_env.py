@@ -36,12 +36,13 @@ import pathlib
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 
 __all__ = ['child_environment', 'claimed_domain', 'configure_ros_environment',
            'default_config_file', 'domain_is_free', 'domain_note', 'DOMAIN_IDS',
            'DomainClaim', 'foreign_participant_ports', 'INHERITED_DOMAIN_VARIABLE',
-           'PARTICIPANT_INDICES', 'stop_process']
+           'log_tail', 'PARTICIPANT_INDICES', 'start_logged', 'stop_process']
 
 # The package's source tree (the folder holding stereo_normal_ros/).
 _PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -328,6 +329,29 @@ def child_environment():
         [str(_PACKAGE_ROOT)]
         + [p for p in environment.get('PYTHONPATH', '').split(os.pathsep) if p])
     return environment
+
+
+def start_logged(arguments, log_path):
+    """
+    Start ``python <arguments>`` as a child of this tool, its output to ``log_path``.
+
+    stdin is closed, stdout and stderr go to the log, the environment is
+    :func:`child_environment`'s. Returns the ``subprocess.Popen``.
+    """
+    with open(log_path, 'wb') as log:
+        return subprocess.Popen([sys.executable, *arguments], stdin=subprocess.DEVNULL,
+                                stdout=log, stderr=subprocess.STDOUT,
+                                env=child_environment())
+
+
+def log_tail(log_path, lines=10):
+    """Return the last ``lines`` of a child's log, indented, for an error message."""
+    try:
+        text = pathlib.Path(log_path).read_text(encoding='utf-8', errors='replace')
+    except OSError:
+        return f'    (no log at {log_path})'
+    tail = text.strip().splitlines()[-lines:]
+    return '\n'.join('    ' + line for line in tail) if tail else '    (the log is empty)'
 
 
 def stop_process(process, timeout_s):

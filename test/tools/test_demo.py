@@ -228,7 +228,7 @@ def test_a_pipeline_that_fails_half_way_up_stops_the_node_it_started(tmp_path, m
         started.append(real_popen([sys.executable, '-c', 'import time; time.sleep(60)'],
                                   **kwargs))
         return started[-1]
-    monkeypatch.setattr(real_pipeline.subprocess, 'Popen', popen)
+    monkeypatch.setattr(subprocess, 'Popen', popen)
     with pytest.raises(OSError, match='no second process'):
         real_pipeline.Pipeline(tmp_path / 'unused.yaml', tmp_path, {})
     assert len(started) == 1

@@ -143,3 +143,16 @@ def test_foreign_participants_are_seen_at_once_by_their_ports(tmp_path):
         assert ros_env.foreign_participant_ports(domain) == [port]
     finally:
         os.kill(stranger, signal.SIGKILL)
+
+
+def test_a_child_runs_with_its_output_in_its_log_and_the_tail_is_indented(tmp_path):
+    log = tmp_path / 'child.log'
+    process = ros_env.start_logged(
+        ['-c', "import os, sys; print('\\n'.join(map(str, range(30)))); "
+         "print(os.environ['ROS_DOMAIN_ID'], file=sys.stderr)"], log)
+    assert process.wait(timeout=30) == 0
+    domain = ros_env.configure_ros_environment()
+    assert ros_env.log_tail(log, 3) == '    28\n    29\n    ' + domain
+    (tmp_path / 'empty.log').write_text('')
+    assert ros_env.log_tail(tmp_path / 'empty.log') == '    (the log is empty)'
+    assert ros_env.log_tail(tmp_path / 'none.log') == f'    (no log at {tmp_path / "none.log"})'
