@@ -21,6 +21,22 @@ import yaml
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'stereo_normal.yaml'
 FOCAL_PX = 700.0
 CENTRE_PX = (640.0, 360.0)
+# The default config's cameras, base frame.
+LEFT = np.array([0.30, 0.06, 0.80])
+RIGHT = np.array([0.30, -0.06, 0.80])
+TOP = np.array([0.30, 0.0, 0.92])
+
+
+def scene(count=200, seed=0):
+    """
+    Return points 2-15 m ahead that every default camera sees (inside its 1280x720 image).
+
+    ``seed``: an int, or a numpy Generator to draw from.
+    """
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    depth = rng.uniform(2.0, 15.0, count)
+    return np.stack([depth, rng.uniform(-0.8, 0.8, count) * (depth - 0.3),
+                     rng.uniform(0.0, 1.0, count)], axis=1)
 
 
 def config_parameters(overrides=None):

@@ -9,15 +9,11 @@ import time
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_harness import camera_info, Harness, keypoint_cloud, pixels
+from ros_harness import camera_info, Harness, keypoint_cloud, LEFT, pixels, RIGHT, scene, TOP
 from sensor_msgs.msg import PointCloud2, PointField
 
 from stereo_normal_ros.ros.conversions import read_keypoint_pairs
 from stereo_normal_ros.ros.node import NODE_NAME, POINT_FIELDS
-
-LEFT = np.array([0.30, 0.06, 0.80])
-RIGHT = np.array([0.30, -0.06, 0.80])
-TOP = np.array([0.30, 0.0, 0.92])
 
 
 @pytest.fixture
@@ -25,14 +21,6 @@ def harness():
     h = Harness()
     yield h
     h.close()
-
-
-def scene(count=200, seed=0):
-    """Return points 2-15 m ahead that every camera sees (inside its 1280x720 image)."""
-    rng = np.random.default_rng(seed)
-    depth = rng.uniform(2.0, 15.0, count)
-    return np.stack([depth, rng.uniform(-0.8, 0.8, count) * (depth - 0.3),
-                     rng.uniform(0.0, 1.0, count)], axis=1)
 
 
 def read_points(msg):

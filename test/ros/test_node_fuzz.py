@@ -20,7 +20,7 @@ import numpy as np
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
-from ros_harness import camera_info, Harness, keypoint_cloud, pixels
+from ros_harness import camera_info, Harness, keypoint_cloud, LEFT, pixels, RIGHT, scene, TOP
 from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
 
 from stereo_normal_ros.core.geometry import triangulate
@@ -28,17 +28,8 @@ from stereo_normal_ros.core.geometry import triangulate
 SEED = 20261214
 COUNTS = {'keypoint_pairs': 3000, 'reference_observations': 1500, 'camera_info': 2500,
           'observation_file': 1000, 'parameters': 2000}
-LEFT = np.array([0.30, 0.06, 0.80])
-RIGHT = np.array([0.30, -0.06, 0.80])
-TOP = np.array([0.30, 0.0, 0.92])
 _DATATYPES = list(range(0, 10))
 _FLOATS = [0.0, -0.0, 1.0, -1.0, 1e-300, 1e300, math.inf, -math.inf, math.nan, 640.0, 1e7]
-
-
-def _scene(count, rng):
-    depth = rng.uniform(2.0, 15.0, count)
-    return np.stack([depth, rng.uniform(-0.8, 0.8, count) * (depth - 0.3),
-                     rng.uniform(0.0, 1.0, count)], axis=1)
 
 
 def _mutate_cloud(msg, rng):
@@ -78,7 +69,7 @@ def _mutate_cloud(msg, rng):
 
 
 def _keypoint_message(rng):
-    truth = _scene(int(rng.integers(0, 40)), rng)
+    truth = scene(int(rng.integers(0, 40)), rng)
     uv_left, uv_right = pixels(truth, LEFT), pixels(truth, RIGHT)
     bad = rng.random(uv_left.shape) < 0.2
     uv_left[bad] = rng.choice(_FLOATS, int(bad.sum()))
@@ -105,7 +96,7 @@ def _observation_message(rng):
     from std_msgs.msg import Header
 
     from stereo_normal_ros.ros.conversions import make_point_cloud
-    marks = _scene(int(rng.integers(0, 30)), rng)
+    marks = scene(int(rng.integers(0, 30)), rng)
     columns = np.hstack([pixels(marks, LEFT), pixels(marks, RIGHT), pixels(marks, TOP)])
     bad = rng.random(columns.shape) < 0.1
     columns[bad] = rng.choice(_FLOATS, int(bad.sum()))
@@ -247,7 +238,7 @@ def test_the_node_survives_10000_random_malformed_inputs(tmp_path):
         for camera, info in good_infos.items():
             callbacks[f'{camera}/camera_info'](info)
         assert node._pair is not None, node._rig_status
-        truth = _scene(300, np.random.default_rng(1))
+        truth = scene(300, np.random.default_rng(1))
         uv_left = pixels(truth, LEFT).astype(np.float32)
         uv_right = pixels(truth, RIGHT).astype(np.float32)
         stamp_ns = 4_000_000_000_123

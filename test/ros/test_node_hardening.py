@@ -15,7 +15,8 @@ import pytest
 from rcl_interfaces.msg import ParameterEvent
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
-from ros_harness import camera_info, CONFIG, Harness, keypoint_cloud, pixels
+from ros_harness import (
+    camera_info, CONFIG, Harness, keypoint_cloud, LEFT, pixels, RIGHT, scene, TOP)
 from std_msgs.msg import Header
 from stereo_normal_ros.ros.config import build_pair, config_from_parameters
 from stereo_normal_ros.ros.conversions import camera_model_from_info, make_point_cloud
@@ -23,9 +24,6 @@ from stereo_normal_ros.ros.node import NODE_NAME, screen_marks, SYNC_OBSERVATION
 from stereo_normal_ros.ros.runtime import route_warnings_to
 import yaml
 
-LEFT = np.array([0.30, 0.06, 0.80])
-RIGHT = np.array([0.30, -0.06, 0.80])
-TOP = np.array([0.30, 0.0, 0.92])
 POSITIONS = {'left': LEFT, 'right': RIGHT, 'top': TOP}
 FILE = 'reference_observations_file'
 
@@ -35,13 +33,6 @@ def harness():
     h = Harness()
     yield h
     h.close()
-
-
-def scene(count, seed=0):
-    rng = np.random.default_rng(seed)
-    depth = rng.uniform(2.0, 15.0, count)
-    return np.stack([depth, rng.uniform(-0.8, 0.8, count) * (depth - 0.3),
-                     rng.uniform(0.0, 1.0, count)], axis=1)
 
 
 def marks_pixels(count, seed=0, offset_top=(0.0, 0.0)):
