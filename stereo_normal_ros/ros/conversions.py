@@ -48,6 +48,7 @@ __all__ = [
     'KEYPOINT_PAIR_FIELDS',
     'camera_model_from_info',
     'make_point_cloud',
+    'read_float_fields',
     'read_keypoint_block',
     'read_keypoint_pairs',
     'read_reference_observations',
@@ -275,6 +276,34 @@ def _check_names(names, what):
     if len(set(names)) != len(names):
         raise ValueError(f'{what} must be distinct, got {names!r}')
     return names
+
+
+def read_float_fields(msg, names):
+    """
+    Read named FLOAT32/FLOAT64 fields of a PointCloud2 as one (N, k) float64 array.
+
+    The checks of `read_keypoint_pairs` (little-endian, each field present
+    once with count 1, the layout consistent with the data), for any names;
+    a new, writeable array, N = height * width, row-major.
+
+    Raises
+    ------
+    CloudFormatError
+        If the cloud cannot be read; ``reason`` says why.
+    ValueError
+        If `names` are not distinct non-empty strings.
+
+    """
+    names = _check_names(names, 'names')
+    found = _find_fields(msg, names)
+    missing = [name for name in names if name not in found]
+    if missing:
+        raise CloudFormatError(
+            'missing_field', f'PointCloud2 has no field '
+            f'{", ".join(repr(name) for name in missing)} '
+            f'(fields present: {_field_names_text(msg)})')
+    ordered = [found[name] for name in names]
+    return _read_columns(msg, ordered, _check_layout(msg, ordered)).astype(np.float64)
 
 
 # The last layout read_keypoint_block checked: ((layout, names), plan). A

@@ -220,26 +220,13 @@ def _start_node(params_path, log_path, node_name):
 _POINT_FIELDS = ('x', 'y', 'z', 'disparity', 'epipolar_error')
 
 
-def _read_points(msg, names=_POINT_FIELDS):
+def read_points(msg, names=_POINT_FIELDS):
     """Return the float64 columns ``names`` (x, y, z, disparity, epipolar_error) of a cloud."""
-    from sensor_msgs.msg import PointField
-    fields = {field.name: field for field in msg.fields}
-    missing = [name for name in names if name not in fields]
-    if missing:
-        raise DemoError(f'points lack fields {missing} (have {sorted(fields)})')
-    if msg.is_bigendian:
-        raise DemoError('points are big-endian')
-    if any(fields[name].datatype != PointField.FLOAT32 for name in names):
-        raise DemoError('points fields are not all FLOAT32')
-    count = msg.width * msg.height
-    if msg.row_step != msg.width * msg.point_step or len(msg.data) != msg.height * msg.row_step:
-        raise DemoError(f'points layout is inconsistent: width {msg.width}, point_step '
-                        f'{msg.point_step}, row_step {msg.row_step}, {len(msg.data)} bytes')
-    dtype = np.dtype({'names': list(names), 'formats': ['<f4'] * len(names),
-                      'offsets': [fields[name].offset for name in names],
-                      'itemsize': msg.point_step})
-    records = np.frombuffer(bytes(msg.data), dtype=dtype, count=count)
-    return np.column_stack([records[name].astype(np.float64) for name in names])
+    from stereo_normal_ros.ros.conversions import CloudFormatError, read_float_fields
+    try:
+        return read_float_fields(msg, names)
+    except CloudFormatError as exc:
+        raise DemoError(f'cannot read the points: {exc}') from None
 
 
 # --------------------------------------------------------------------------
@@ -458,7 +445,7 @@ class _Session:
             if out.header.frame_id != scene.base_frame:
                 raise DemoError(f'points are in frame {out.header.frame_id!r}, expected '
                                 f'{scene.base_frame!r}')
-            columns = _read_points(out)
+            columns = read_points(out)
             points = columns[:, :3]
             valid = np.all(np.isfinite(points), axis=1)
             correct = ~frame.wrong_match

@@ -56,14 +56,14 @@ class TrackSteps:
 
     def _triangulate(self, tracks, what):
         """Publish one frame of tracks; return the node's (N, 5) columns."""
-        from stereo_normal_ros.tools.demo import _read_points, DemoError
+        from stereo_normal_ros.tools.demo import DemoError, read_points
         from stereo_normal_ros.tools.scene import keypoint_tracks_message
         session = self.session
         header = session._header()
         key = (header.stamp.sec, header.stamp.nanosec)
         self.publisher.publish(keypoint_tracks_message(tracks, header))
         session._spin_until(lambda: key in self.outputs, 5.0, f'track_points of {what}')
-        columns = _read_points(self.outputs.pop(key), _TRACK_FIELDS)
+        columns = read_points(self.outputs.pop(key), _TRACK_FIELDS)
         if columns.shape[0] != len(tracks):
             raise DemoError(f'{what}: {len(tracks)} tracks in, {columns.shape[0]} points out')
         return columns

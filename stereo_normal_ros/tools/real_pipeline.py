@@ -243,13 +243,9 @@ class Pipeline:
 
 
 def read_fields(msg, names):
-    """Return the named float32 fields of an unorganised cloud as (N, k) float64."""
-    offsets = {f.name: f.offset for f in msg.fields}
-    missing = [name for name in names if name not in offsets]
-    if missing:
-        raise PipelineError(f'the cloud lacks fields {missing} (has {sorted(offsets)})')
-    dtype = np.dtype({'names': list(names), 'formats': ['<f4'] * len(names),
-                      'offsets': [offsets[n] for n in names], 'itemsize': msg.point_step})
-    records = np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width * msg.height)
-    return np.column_stack([records[n].astype(np.float64) for n in names]) if len(records) \
-        else np.empty((0, len(names)))
+    """Return the named fields of a cloud as (N, k) float64; PipelineError if unreadable."""
+    from stereo_normal_ros.ros.conversions import CloudFormatError, read_float_fields
+    try:
+        return read_float_fields(msg, names)
+    except CloudFormatError as exc:
+        raise PipelineError(f'cannot read {", ".join(names)}: {exc}') from None

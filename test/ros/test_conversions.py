@@ -22,6 +22,7 @@ from stereo_normal_ros.ros.conversions import CLOUD_FORMAT_ERROR_REASONS
 from stereo_normal_ros.ros.conversions import CloudFormatError
 from stereo_normal_ros.ros.conversions import KEYPOINT_PAIR_FIELDS
 from stereo_normal_ros.ros.conversions import make_point_cloud
+from stereo_normal_ros.ros.conversions import read_float_fields
 from stereo_normal_ros.ros.conversions import read_keypoint_pairs
 from stereo_normal_ros.ros.conversions import read_reference_observations
 from stereo_normal_ros.ros.conversions import rectified_intrinsics
@@ -407,6 +408,22 @@ def test_fields_other_than_the_requested_ones_are_not_validated():
         PointField(name='rgb', offset=0, datatype=PointField.UINT8, count=3)]
     uv_left, _ = read_keypoint_pairs(msg)
     np.testing.assert_array_equal(uv_left, np.ones((6, 2)))
+
+
+def test_any_named_float_fields_read_as_float64_with_the_same_checks():
+    rng = np.random.default_rng(12)
+    msg, values = _padded_mixed_cloud(rng)
+    columns = read_float_fields(msg, ('u_right', 'x', 'v_left'))
+    assert columns.dtype == np.float64 and columns.flags.writeable
+    expected = np.column_stack([values['u_right'].astype(np.float32).reshape(-1),
+                                values['x'].reshape(-1), values['v_left'].reshape(-1)])
+    np.testing.assert_array_equal(columns, expected)
+    with pytest.raises(CloudFormatError, match="no field 'z'") as error:
+        read_float_fields(msg, ('x', 'z'))
+    assert error.value.reason == 'missing_field'
+    with pytest.raises(CloudFormatError) as error:
+        read_float_fields(msg, ('intensity',))
+    assert error.value.reason == 'bad_datatype'
 
 
 # --------------------------------------------------------------------------
