@@ -278,6 +278,18 @@ def _check_names(names, what):
     return names
 
 
+def _required_fields(msg, names):
+    """Return the PointFields called `names`, in order; CloudFormatError if one is absent."""
+    found = _find_fields(msg, names)
+    missing = [name for name in names if name not in found]
+    if missing:
+        raise CloudFormatError(
+            'missing_field', f'PointCloud2 has no field '
+            f'{", ".join(repr(name) for name in missing)} '
+            f'(fields present: {_field_names_text(msg)})')
+    return [found[name] for name in names]
+
+
 def read_float_fields(msg, names):
     """
     Read named FLOAT32/FLOAT64 fields of a PointCloud2 as one (N, k) float64 array.
@@ -295,14 +307,7 @@ def read_float_fields(msg, names):
 
     """
     names = _check_names(names, 'names')
-    found = _find_fields(msg, names)
-    missing = [name for name in names if name not in found]
-    if missing:
-        raise CloudFormatError(
-            'missing_field', f'PointCloud2 has no field '
-            f'{", ".join(repr(name) for name in missing)} '
-            f'(fields present: {_field_names_text(msg)})')
-    ordered = [found[name] for name in names]
+    ordered = _required_fields(msg, names)
     return _read_columns(msg, ordered, _check_layout(msg, ordered)).astype(np.float64)
 
 
@@ -338,14 +343,7 @@ def read_keypoint_block(msg, fields=KEYPOINT_PAIR_FIELDS):
         if len(names) != 4:
             raise ValueError(f'fields must name 4 fields (u_left, v_left, u_right, v_right), '
                              f'got {len(names)}: {names!r}')
-        found = _find_fields(msg, names)
-        missing = [name for name in names if name not in found]
-        if missing:
-            raise CloudFormatError(
-                'missing_field', f'PointCloud2 has no field '
-                f'{", ".join(repr(name) for name in missing)} '
-                f'(fields present: {_field_names_text(msg)})')
-        ordered = [found[name] for name in names]
+        ordered = _required_fields(msg, names)
         dtypes = _check_layout(msg, ordered)
         plan = _column_plan(msg, ordered, dtypes)
         if key is not None:
