@@ -12,6 +12,8 @@ The geometry is the core's (solution (18), :mod:`stereo_normal_ros.core.geometry
 the principal-point correction, :mod:`stereo_normal_ros.core.correction`, and n
 views, :mod:`stereo_normal_ros.core.nview`, whose tracks and drift monitor
 :mod:`stereo_normal_ros.ros.tracks` handles); this module only wires it to ROS.
+``keypoint_pairs`` arrive and ``points`` leave as serialized bytes
+(:mod:`stereo_normal_ros.ros.cdr`): no Python message objects on that path.
 A bad message is counted and reported, never fatal; long jobs (the
 correction, loading a large observation file) run in a worker process
 (:mod:`stereo_normal_ros.ros.worker`), so triangulation never waits for them.
