@@ -50,7 +50,7 @@ from stereo_normal_ros.tools.demo_tracks import TrackSteps
 from stereo_normal_ros.tools.dependencies import require
 from stereo_normal_ros.tools.ros_env import (
     configure_ros_environment, default_config_file, domain_note, foreign_participant_ports,
-    log_tail, start_logged, stop_process)
+    log_tail, shut_down_client, start_logged, stop_process)
 import yaml
 
 DEFAULT_OUTPUT = 'demo_output'
@@ -356,12 +356,7 @@ class _Session:
             if self.recorder is not None:
                 self.recorder.close()
         finally:
-            if self.executor is not None:
-                self.executor.shutdown(timeout_sec=1.0)
-            if self.node is not None:
-                self.node.destroy_node()
-            if self.context is not None:
-                self.context.try_shutdown()
+            shut_down_client(self.executor, self.node, self.context)
 
     # -- the demo ----------------------------------------------------------
 

@@ -17,7 +17,8 @@ import copy
 import time
 
 import numpy as np
-from stereo_normal_ros.tools.ros_env import log_tail, start_logged, stop_process
+from stereo_normal_ros.tools.ros_env import (
+    log_tail, shut_down_client, start_logged, stop_process)
 import yaml
 
 MATCHER_NAME = 'stereo_keypoint_matcher'
@@ -227,12 +228,7 @@ class Pipeline:
     def close(self):
         """Shut the client down and stop both nodes; return what went wrong stopping them."""
         try:
-            if self.executor is not None:
-                self.executor.shutdown(timeout_sec=1.0)
-            if self.node is not None:
-                self.node.destroy_node()
-            if self.context is not None:
-                self.context.try_shutdown()
+            shut_down_client(self.executor, self.node, self.context)
         finally:
             problems = []
             for name, process in self.processes.items():

@@ -42,7 +42,8 @@ import tempfile
 __all__ = ['child_environment', 'claimed_domain', 'configure_ros_environment',
            'default_config_file', 'domain_is_free', 'domain_note', 'DOMAIN_IDS',
            'DomainClaim', 'foreign_participant_ports', 'INHERITED_DOMAIN_VARIABLE',
-           'log_tail', 'PARTICIPANT_INDICES', 'start_logged', 'stop_process']
+           'log_tail', 'PARTICIPANT_INDICES', 'shut_down_client', 'start_logged',
+           'stop_process']
 
 # The package's source tree (the folder holding stereo_normal_ros/).
 _PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -329,6 +330,16 @@ def child_environment():
         [str(_PACKAGE_ROOT)]
         + [p for p in environment.get('PYTHONPATH', '').split(os.pathsep) if p])
     return environment
+
+
+def shut_down_client(executor, node, context):
+    """Shut a tool's own rclpy client down: its executor, node and context (None: skipped)."""
+    if executor is not None:
+        executor.shutdown(timeout_sec=1.0)
+    if node is not None:
+        node.destroy_node()
+    if context is not None:
+        context.try_shutdown()
 
 
 def start_logged(arguments, log_path):
