@@ -67,9 +67,12 @@ def test_a_child_keeps_its_parent_tools_domain():
     assert domain == os.environ['ROS_DOMAIN_ID']
     assert note == f"ROS_DOMAIN_ID {domain} (the parent tool's domain), localhost only"
     # A mark that does not match the exported domain is not a parent's: choose again.
-    other, _ = _configure_in_a_child(**{'ROS_DOMAIN_ID': '5',
-                                        ros_env.INHERITED_DOMAIN_VARIABLE: '6'})
-    assert other not in (5, 6, int(domain))
+    other, note = _configure_in_a_child(**{'ROS_DOMAIN_ID': '5',
+                                           ros_env.INHERITED_DOMAIN_VARIABLE: '6'})
+    # (A free domain may happen to be 6: what counts is that it was chosen anew.)
+    assert other not in (5, int(domain))
+    assert note == (f'ROS_DOMAIN_ID {other} (a free domain of its own; the exported '
+                    'ROS_DOMAIN_ID 5 is not used), localhost only')
 
 
 def test_a_domain_with_a_participant_or_a_claim_is_not_free(tmp_path):
