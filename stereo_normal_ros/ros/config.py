@@ -19,7 +19,7 @@ from stereo_normal_ros.core.correction import pair_referenced_corrections
 from stereo_normal_ros.core.geometry import NormalStereoRig
 
 __all__ = ['NodeConfig', 'PairGeometry', 'build_pair', 'config_from_parameters',
-           'pair_referenced_corrections', 'principal_point']
+           'pair_referenced_corrections', 'principal_point', 'rig_cameras']
 
 
 def _frozen_vector(value, size, name):
@@ -28,6 +28,39 @@ def _frozen_vector(value, size, name):
         raise ValueError(f'{name} must be {size} finite numbers, got {list(np.ravel(value))}')
     array.setflags(write=False)
     return array
+
+
+def rig_cameras(values):
+    """
+    Return ``(camera_names, triangulation_pair, {camera: position})``, validated.
+
+    What both nodes' configs read the same way: two or more distinct camera
+    names, a pair of two of them, and every camera's ``cameras.<name>.position``
+    (three finite numbers, metres; read-only float64 arrays).
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter and what is wrong with it.
+
+    """
+    names = tuple(values.get('camera_names') or ())
+    if len(names) < 2:
+        raise ValueError(f'camera_names must name two or more cameras, got {list(names)}')
+    if len(set(names)) != len(names) or not all(names):
+        raise ValueError(f'camera_names must be distinct non-empty names, got {list(names)}')
+    pair = tuple(values.get('triangulation_pair') or ())
+    if len(pair) != 2 or pair[0] == pair[1] or not set(pair) <= set(names):
+        raise ValueError(f'triangulation_pair must name two different cameras of '
+                         f'camera_names {list(names)}, got {list(pair)}')
+    positions = {}
+    for name in names:
+        key = f'cameras.{name}.position'
+        if values.get(key) is None:
+            raise ValueError(f'parameter {key} is not set (the projection centre of camera '
+                             f'{name!r}, base frame, metres)')
+        positions[name] = _frozen_vector(values[key], 3, key)
+    return names, pair, positions
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,22 +138,9 @@ def config_from_parameters(values):
         not normal (the base of a pair not orthogonal to the optical axis).
 
     """
-    names = tuple(values.get('camera_names') or ())
-    if len(names) < 2:
-        raise ValueError(f'camera_names must name two or more cameras, got {list(names)}')
-    if len(set(names)) != len(names) or not all(names):
-        raise ValueError(f'camera_names must be distinct non-empty names, got {list(names)}')
-    pair = tuple(values.get('triangulation_pair') or ())
-    if len(pair) != 2 or pair[0] == pair[1] or not set(pair) <= set(names):
-        raise ValueError(f'triangulation_pair must name two different cameras of '
-                         f'camera_names {list(names)}, got {list(pair)}')
-    positions, overrides, corrections = {}, {}, {}
+    names, pair, positions = rig_cameras(values)
+    overrides, corrections = {}, {}
     for name in names:
-        key = f'cameras.{name}.position'
-        if values.get(key) is None:
-            raise ValueError(f'parameter {key} is not set (the projection centre of camera '
-                             f'{name!r}, base frame, metres)')
-        positions[name] = _frozen_vector(values[key], 3, key)
         key = f'cameras.{name}.principal_point_override'
         # Unset: [] or the declared default [nan] (a parameter cannot be None).
         override = list(values.get(key) or [])

@@ -16,6 +16,7 @@ import numpy as np
 
 from stereo_normal_ros.core.geometry import NormalStereoRig
 from stereo_normal_ros.core.matching import MatcherConfig
+from stereo_normal_ros.ros.config import rig_cameras
 
 __all__ = ['MATCHER_SETTINGS', 'MatcherNodeConfig', 'PairLine',
            'matcher_config_from_parameters']
@@ -97,25 +98,7 @@ def matcher_config_from_parameters(values):
         Naming the parameter and what is wrong with it.
 
     """
-    names = tuple(values.get('camera_names') or ())
-    if len(names) < 2:
-        raise ValueError(f'camera_names must name two or more cameras, got {list(names)}')
-    if len(set(names)) != len(names) or not all(names):
-        raise ValueError(f'camera_names must be distinct non-empty names, got {list(names)}')
-    pair = tuple(values.get('triangulation_pair') or ())
-    if len(pair) != 2 or pair[0] == pair[1] or not set(pair) <= set(names):
-        raise ValueError(f'triangulation_pair must name two different cameras of '
-                         f'camera_names {list(names)}, got {list(pair)}')
-    positions = {}
-    for name in names:
-        key = f'cameras.{name}.position'
-        if values.get(key) is None:
-            raise ValueError(f'parameter {key} is not set (the projection centre of camera '
-                             f'{name!r}, base frame, metres)')
-        position = np.asarray(values[key], dtype=np.float64).reshape(-1)
-        if position.shape != (3,) or not np.all(np.isfinite(position)):
-            raise ValueError(f'{key} must be 3 finite numbers, got {list(position)}')
-        positions[name] = position
+    names, pair, positions = rig_cameras(values)
     tolerance = float(values.get('normal_tolerance', 1e-6))
     reference, second = pair
 
