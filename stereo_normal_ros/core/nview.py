@@ -305,6 +305,15 @@ def _principal_points(rig, principal_points):
     return array
 
 
+def _pixel_noise(pixel_noise_px, purpose=''):
+    """Return the pixel noise as a float; ValueError unless it is finite and >= 0."""
+    sigma = float(pixel_noise_px) if pixel_noise_px is not None else math.nan
+    if not (math.isfinite(sigma) and sigma >= 0.0):
+        raise ValueError(f'pixel_noise_px must be finite and >= 0{purpose}, got '
+                         f'{pixel_noise_px!r}')
+    return sigma
+
+
 def _output(out, shape, dtype, name):
     if out is None:
         return np.empty(shape, dtype=dtype)
@@ -491,10 +500,7 @@ def triangulate_tracks(rig, tracks, *, principal_points=None, pixel_noise_px=Non
     want_covariance = covariance_out is not None or pixel_noise_px is not None
     covariance, sigma = None, math.nan
     if want_covariance:
-        sigma = float(pixel_noise_px) if pixel_noise_px is not None else math.nan
-        if not (math.isfinite(sigma) and sigma >= 0.0):
-            raise ValueError(f'pixel_noise_px must be finite and >= 0 for a covariance, got '
-                             f'{pixel_noise_px!r}')
+        sigma = _pixel_noise(pixel_noise_px, ' for a covariance')
         covariance = _output(covariance_out, (count, 6), np.float64, 'covariance_out')
     valid = np.empty(count, dtype=bool)
     kernel = _full_kernel(rig, tuple(map(tuple, pp.tolist())))
@@ -576,9 +582,7 @@ def pair_covariance(rig, points, disparity, pixel_noise_px, *, out=None):
         On a wrong shape or a negative or non-finite noise.
 
     """
-    sigma = float(pixel_noise_px)
-    if not (math.isfinite(sigma) and sigma >= 0.0):
-        raise ValueError(f'pixel_noise_px must be finite and >= 0, got {pixel_noise_px!r}')
+    sigma = _pixel_noise(pixel_noise_px)
     points = np.asarray(points, dtype=np.float64)
     disparity = np.asarray(disparity, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3 or disparity.shape != points.shape[:1]:
@@ -625,9 +629,7 @@ def track_covariance(rig, points, seen, pixel_noise_px, *, out=None):
         On a wrong shape or a negative or non-finite noise.
 
     """
-    sigma = float(pixel_noise_px)
-    if not (math.isfinite(sigma) and sigma >= 0.0):
-        raise ValueError(f'pixel_noise_px must be finite and >= 0, got {pixel_noise_px!r}')
+    sigma = _pixel_noise(pixel_noise_px)
     points = np.asarray(points, dtype=np.float64)
     seen = np.asarray(seen, dtype=bool)
     n = rig.camera_count
