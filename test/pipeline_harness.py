@@ -5,11 +5,10 @@
 import threading
 import time
 
-import numpy as np
 import rclpy
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from ros_harness import SpunNodes
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header
 from stereo_normal_ros.ros.image_conversions import array_to_image
@@ -47,7 +46,7 @@ def header(stamp_ns, frame_id='camera'):
     return h
 
 
-class Pipeline:
+class Pipeline(SpunNodes):
     """The matcher node, optionally the triangulation node, and a client node."""
 
     def __init__(self, matcher_parameters, triangulation_parameters=None,
@@ -78,29 +77,12 @@ class Pipeline:
         self.pairs_pub = self.client.create_publisher(PointCloud2, 'keypoint_pairs', reliable)
         self.info_pubs = {name: self.client.create_publisher(
             CameraInfo, f'{name}/camera_info', 10) for name in cameras}
-        self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
-        for node in self.nodes + [self.client]:
-            self.executor.add_node(node)
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self._thread.start()
+        self._spin(self.nodes + [self.client], threads=3)
 
     def _on(self, topic, msg):
         with self._lock:
             self.received[topic].append(msg)
             self._lock.notify_all()
-
-    def wait_for(self, predicate, timeout=10.0):
-        """Wait until ``predicate()`` is true; return whether it became true."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            time.sleep(0.01)
-        return predicate()
-
-    def wait_for_subscribers(self, publisher, timeout=10.0):
-        """Wait until ``publisher`` is matched."""
-        assert self.wait_for(lambda: publisher.get_subscription_count() > 0, timeout)
 
     def send_camera_info(self, infos, ready, timeout=10.0):
         """Publish camera info until ``ready()`` (or ``timeout``); return ``ready()``."""
@@ -141,21 +123,3 @@ class Pipeline:
         with self._lock:
             self._lock.wait_for(lambda: len(self.received[expect]) > before, timeout)
             return self.received[expect][before:]
-
-    def close(self):
-        """Stop spinning and shut everything down."""
-        self.executor.shutdown()
-        for node in self.nodes + [self.client]:
-            node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
-
-
-def read_cloud(msg, names):
-    """Return the named float32 fields of an unorganised cloud as an (N, k) array."""
-    offsets = {f.name: f.offset for f in msg.fields}
-    dtype = np.dtype({'names': list(names), 'formats': ['<f4'] * len(names),
-                      'offsets': [offsets[n] for n in names], 'itemsize': msg.point_step})
-    records = np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width * msg.height)
-    return np.column_stack([records[n] for n in names]).astype(np.float64) \
-        if len(records) else np.empty((0, len(names)))

@@ -84,7 +84,40 @@ def keypoint_cloud(uv_left, uv_right, stamp_ns=0, dtype=np.float32):
                             ('u_left', 'v_left', 'u_right', 'v_right'), dtype=dtype)
 
 
-class Harness:
+class SpunNodes:
+    """Nodes of ``self.context`` spun by a MultiThreadedExecutor in a background thread."""
+
+    def _spin(self, nodes, threads):
+        self._spun = list(nodes)
+        self.executor = MultiThreadedExecutor(num_threads=threads, context=self.context)
+        for node in self._spun:
+            self.executor.add_node(node)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+
+    def wait_for(self, predicate, timeout=10.0):
+        """Wait until ``predicate()`` is true; return whether it became true."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.01)
+        return predicate()
+
+    def wait_for_subscribers(self, publisher, timeout=10.0):
+        """Wait until ``publisher`` is matched."""
+        assert self.wait_for(lambda: publisher.get_subscription_count() > 0, timeout)
+
+    def close(self):
+        """Stop spinning and shut everything down."""
+        self.executor.shutdown()
+        for node in self._spun:
+            node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5.0)
+
+
+class Harness(SpunNodes):
     """The node under test plus a client node, spun in a background thread."""
 
     def __init__(self, overrides=None):
@@ -102,29 +135,12 @@ class Harness:
             PointCloud2, 'reference_observations', reliable)
         self.info_pubs = {name: self.client.create_publisher(
             CameraInfo, f'{name}/camera_info', 10) for name in ('left', 'right', 'top')}
-        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.client)
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self._thread.start()
+        self._spin([self.node, self.client], threads=2)
 
     def _on_points(self, msg):
         with self._lock:
             self.received.append(msg)
             self._lock.notify_all()
-
-    def wait_for(self, predicate, timeout=10.0):
-        """Wait until ``predicate()`` is true; return whether it became true."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            time.sleep(0.01)
-        return predicate()
-
-    def wait_for_subscribers(self, publisher, timeout=10.0):
-        """Wait until ``publisher`` is matched."""
-        assert self.wait_for(lambda: publisher.get_subscription_count() > 0, timeout)
 
     def send_camera_info(self, infos=None, timeout=10.0):
         """Publish camera info until the node has a rig (or ``timeout``)."""
@@ -158,11 +174,3 @@ class Harness:
         future = client.call_async(Trigger.Request())
         assert self.wait_for(future.done, timeout)
         return future.result()
-
-    def close(self):
-        """Stop spinning and shut everything down."""
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.client.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)

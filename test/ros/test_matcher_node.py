@@ -6,11 +6,11 @@ import pathlib
 
 import cv2
 import numpy as np
-from pipeline_harness import camera_info, header, Pipeline, read_cloud, rig_parameters
+from pipeline_harness import camera_info, header, Pipeline, rig_parameters
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from stereo_normal_ros.ros.conversions import read_keypoint_pairs
+from stereo_normal_ros.ros.conversions import read_float_fields, read_keypoint_pairs
 from stereo_normal_ros.ros.image_conversions import array_to_image
 from stereo_normal_ros.ros.matcher_node import NODE_NAME, PAIR_FIELDS
 
@@ -44,7 +44,7 @@ def pipeline():
 
 def _pairs(msg):
     assert [f.name for f in msg.fields] == list(PAIR_FIELDS)
-    return read_cloud(msg, PAIR_FIELDS)
+    return read_float_fields(msg, PAIR_FIELDS)
 
 
 def test_a_frame_in_gives_keypoint_pairs_out_with_its_stamp(pipeline):
@@ -196,7 +196,7 @@ def test_three_cameras_publish_keypoint_tracks():
         pipeline.close()
     names = ['u_left', 'v_left', 'u_right', 'v_right', 'u_top', 'v_top']
     assert [f.name for f in msg.fields] == names
-    tracks = read_cloud(msg, names)
+    tracks = read_float_fields(msg, names)
     seen_top = np.isfinite(tracks[:, 4])
     seen_right = np.isfinite(tracks[:, 2])
     assert seen_top.sum() > 100 and seen_right.sum() > 100 and (seen_top & seen_right).sum() > 50

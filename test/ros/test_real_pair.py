@@ -25,8 +25,9 @@ import importlib.resources
 
 import cv2
 import numpy as np
-from pipeline_harness import camera_info, Pipeline, read_cloud, rig_parameters
+from pipeline_harness import camera_info, Pipeline, rig_parameters
 import pytest
+from stereo_normal_ros.ros.conversions import read_float_fields
 from stereo_normal_ros.ros.matcher_node import PAIR_FIELDS
 from stereo_normal_ros.ros.node import POINT_FIELDS
 from stereo_normal_ros.tools.real_pair import ground_truth_at, load_motorcycle
@@ -103,8 +104,8 @@ def test_images_to_points_through_both_nodes_match_the_ground_truth(pair):
     assert [f.name for f in pairs_msg.fields] == list(PAIR_FIELDS)
     assert points_msg.header.stamp == pairs_msg.header.stamp
     assert points_msg.width == pairs_msg.width
-    columns = read_cloud(pairs_msg, PAIR_FIELDS)
-    points = read_cloud(points_msg, POINT_FIELDS)
+    columns = read_float_fields(pairs_msg, PAIR_FIELDS)
+    points = read_float_fields(points_msg, POINT_FIELDS)
     uv_left, uv_right = columns[:, 0:2], columns[:, 2:4]
     correct, judged, relative = _judge(pair, uv_left, uv_right, points)
     wrong = judged & ~correct
@@ -141,7 +142,7 @@ def test_plain_opencv_matches_through_the_triangulation_node_match_the_ground_tr
         pipeline.wait_for_subscribers(pipeline.pairs_pub)
         pipeline.pairs_pub.publish(keypoint_cloud(uv_left, uv_right, stamp_ns=7))
         assert pipeline.wait_for(lambda: pipeline.count('points') == 1)
-        points = read_cloud(pipeline.received['points'][0], POINT_FIELDS)
+        points = read_float_fields(pipeline.received['points'][0], POINT_FIELDS)
     finally:
         pipeline.close()
     correct, judged, relative = _judge(pair, uv_left, uv_right, points)
