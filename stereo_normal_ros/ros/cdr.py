@@ -109,17 +109,13 @@ class _Reader:
 
 
 class _Formats:
-    """The struct formats of one byte order."""
+    """The struct formats of the members, little-endian."""
 
-    def __init__(self, order):
-        self.uint32 = struct.Struct(order + 'I')
-        self.stamp = struct.Struct(order + 'iI')
-        self.sizes = struct.Struct(order + 'II')
-        self.field_tail = struct.Struct(order + 'IB')
-        self.steps = struct.Struct(order + 'II')
-
-
-_FORMATS = {_CDR_LE: _Formats('<')}
+    uint32 = struct.Struct('<I')
+    stamp = struct.Struct('<iI')
+    sizes = struct.Struct('<II')
+    field_tail = struct.Struct('<IB')
+    steps = sizes
 
 
 class CloudReader:
@@ -151,9 +147,9 @@ class CloudReader:
     def _parse(self, buffer):
         """Return the CloudView of a plain-CDR payload, or None if it is not one."""
         encapsulation = bytes(buffer[0:2])
-        formats = _FORMATS.get(encapsulation)
-        if formats is None:
+        if encapsulation != _CDR_LE:
             return None
+        formats = _Formats
         reader = _Reader(buffer)
         try:
             sec, nanosec = reader.unpack(formats.stamp)
@@ -277,8 +273,6 @@ class CloudRecordWriter:
         Names of the float32 fields, in column order.
 
     """
-
-    _PLACEHOLDER = 0xFFFFFFFF
 
     def __init__(self, field_names):
         names = tuple(field_names)

@@ -259,10 +259,11 @@ class TriangulationNode(Node):
                 lambda msg, camera=camera: self._guarded(self._on_camera_info, msg, camera),
                 qos_profile_sensor_data, event_callbacks=quiet)
         self._drain_limit = depth
+        self._keypoints_sub = self.create_subscription(
+            PointCloud2, 'keypoint_pairs', self._on_keypoint_stream, reliable,
+            event_callbacks=quiet, raw=True)
         self._reliable_inputs = [
-            self.create_subscription(
-                PointCloud2, 'keypoint_pairs', self._on_keypoint_stream, reliable,
-                event_callbacks=quiet, raw=True),
+            self._keypoints_sub,
             self.create_subscription(
                 PointCloud2, 'keypoint_tracks', lambda msg: self._guarded(self._on_tracks, msg),
                 reliable, event_callbacks=quiet),
@@ -616,7 +617,7 @@ class TriangulationNode(Node):
         still run between rounds.
         """
         self._guarded(self._on_keypoints, msg)
-        subscription = self._reliable_inputs[0]
+        subscription = self._keypoints_sub
         for _ in range(self._drain_limit - 1):
             try:
                 with subscription.handle:
