@@ -29,8 +29,8 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
-            'triangulation_node = stereo_normal_ros.ros.node:main',
-            'stereo_matcher_node = stereo_normal_ros.ros.matcher_node:main',
+            'triangulation_node = stereo_normal_ros.ros.executables:triangulation_node',
+            'stereo_matcher_node = stereo_normal_ros.ros.executables:stereo_matcher_node',
         ],
     },
 )

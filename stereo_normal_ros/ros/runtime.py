@@ -102,7 +102,10 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
     """
     retain_freed_memory()
     interrupts = _Interrupts()
+    # Replaces the executables' early handlers (ros/executables.py): from
+    # here on a signal is a shutdown of whatever exists.
     signal.signal(signal.SIGINT, interrupts)
+    signal.signal(signal.SIGTERM, interrupts)
     code = 0
     node = None
     try:
@@ -124,8 +127,15 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
         # A configuration mistake: say what is wrong, without a traceback.
         print(f'[{node_name}] error: invalid configuration: {exc}', file=sys.stderr)
         code = 1
+    except Exception:   # noqa: B902 - re-raised unless a signal caused it
+        # A signal shuts the rcl context down at once: whatever rclpy call ran
+        # then (creating a publisher, publishing) fails with an RCLError.
+        # That is the shutdown the user asked for, not an error.
+        if not interrupts.count and rclpy.ok():
+            raise
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -1,0 +1,45 @@
+# SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
+# SPDX-License-Identifier: Apache-2.0
+"""
+The package's executables, quiet on Ctrl-C from their first instruction on.
+
+``ros2 run stereo_normal_ros triangulation_node`` and ``stereo_matcher_node``
+start here. The console script imports this module before anything else, and
+importing it installs a SIGINT and SIGTERM handler at once: until the node's
+run loop takes over (:func:`stereo_normal_ros.ros.runtime.run_node`), a signal
+ends the process at once with exit code 0. Nothing exists yet that would need
+shutting down, and numpy, numba and rclpy take seconds to import on a busy
+machine: a Ctrl-C then must not print a ``KeyboardInterrupt`` traceback.
+This module imports nothing heavy itself; the node modules are imported by
+the functions below, after the handler is in place.
+"""
+
+import os
+import signal
+
+
+def _exit_at_once(signum: int, frame: object) -> None:
+    """End the process with exit code 0: nothing has been started yet."""
+    os._exit(0)
+
+
+def install_early_signal_handlers() -> None:
+    """Make SIGINT and SIGTERM end the process quietly (exit code 0) from now on."""
+    signal.signal(signal.SIGINT, _exit_at_once)
+    signal.signal(signal.SIGTERM, _exit_at_once)
+
+
+# At import, before the console script imports anything else of the package.
+install_early_signal_handlers()
+
+
+def triangulation_node() -> int:
+    """Run the triangulation node (executable ``triangulation_node``)."""
+    from stereo_normal_ros.ros.node import main
+    return main()
+
+
+def stereo_matcher_node() -> int:
+    """Run the keypoint matcher node (executable ``stereo_matcher_node``)."""
+    from stereo_normal_ros.ros.matcher_node import main
+    return main()
