@@ -34,6 +34,8 @@ import types
 import cv2
 import numpy as np
 
+from stereo_normal_ros.core.matching_kernels import correlation_scores, pair_hamming_distances
+
 __all__ = [
     'DETECTORS',
     'Features',
@@ -360,7 +362,7 @@ def _distances(features_a, features_b, index_a, index_b):
     if features_a.binary:
         words_a = _as_words(features_a.descriptors)
         words_b = _as_words(features_b.descriptors)
-        return hamming_distances(words_a[index_a], words_b[index_b]).astype(np.float32)
+        return pair_hamming_distances(words_a, words_b, index_a, index_b).astype(np.float32)
     difference = features_a.descriptors[index_a] - features_b.descriptors[index_b]
     return np.sqrt(np.einsum('ij,ij->i', difference, difference)).astype(np.float32)
 
@@ -557,25 +559,7 @@ def refine_along_rows(gray_a, gray_b, uv_a, uv_b, config):
     reasons = {'refine_border': int(np.count_nonzero(~inside))}
     index = np.flatnonzero(inside)
     column_a, row, column_b = column_a[index], row[index], column_b[index]
-    size = 2 * r + 1
-    # Patches of a (K, size, size) and search regions of b (K, size + 2,
-    # size + 2 s), gathered from sliding-window views of the images.
-    patch = np.lib.stride_tricks.sliding_window_view(gray_a, (size, size))[
-        row - r, column_a - r].astype(np.float32)
-    region = np.lib.stride_tricks.sliding_window_view(gray_b, (size + 2, size + 2 * s))[
-        row - r - 1, column_b - r - s].astype(np.float32)
-    patch -= patch.mean(axis=(1, 2), keepdims=True)
-    patch_norm = np.sqrt(np.einsum('kij,kij->k', patch, patch))
-    count = float(size * size)
-    score = np.empty((index.shape[0], 3, 2 * s + 1), dtype=np.float32)
-    for dv in range(3):                    # one row up, the row, one row down
-        for du in range(2 * s + 1):        # along the row
-            window = region[:, dv:dv + size, du:du + size]
-            total = np.einsum('kij->k', window)
-            variance = np.einsum('kij,kij->k', window, window) - total * total / count
-            cross = np.einsum('kij,kij->k', window, patch)      # patch is zero-mean
-            with np.errstate(divide='ignore', invalid='ignore'):
-                score[:, dv, du] = cross / (np.sqrt(np.maximum(variance, 0.0)) * patch_norm)
+    score = correlation_scores(gray_a, gray_b, row, column_a, column_b, r, s)
     score[~np.isfinite(score)] = -1.0
     flat = score.reshape(score.shape[0], -1).argmax(axis=1)
     best_row, best_column = np.divmod(flat, 2 * s + 1)
