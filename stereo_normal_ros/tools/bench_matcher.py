@@ -3,7 +3,7 @@
 """
 Benchmark of the matcher: ``python -m stereo_normal_ros bench-matcher``.
 
-Two measurements, on the Middlebury Motorcycle pair at its size (741 x 500)
+Three measurements, on the Middlebury Motorcycle pair at its size (741 x 500)
 and resized to 1280 x 720:
 
 - Frame rate of the matcher alone, in this process on one core
@@ -13,6 +13,12 @@ and resized to 1280 x 720:
   default settings and for alternatives (ORB's pyramid of 8 levels, no
   subpixel refinement); the fastest frame too, which other work on a shared
   machine disturbs least.
+- The dense peers in the same run, as stereo_image_proc runs them
+  (:mod:`stereo_normal_ros.tools.stereo_peers`): StereoBM and StereoSGBM on
+  the same frames and core, ``reprojectImageTo3D`` included, with the
+  smallest multiple of 16 covering the scaled truth as the disparity range;
+  their time, points and accuracy (within 1 px of the ground truth, median
+  depth error of those) beside the matcher's, and the time ratios.
 - Latency image-in to points-out through both nodes, each a subprocess on
   localhost DDS with OpenCV's default threads: one frame at a time, from
   publishing the two images (rgb8, reliable) to receiving ``points``;
@@ -39,6 +45,7 @@ _VARIANTS = (
     ('orb, 1 level, no subpixel', {'subpixel': False}),
 )
 _FRAME_TARGET_FPS = 30.0
+_SGBM_FRAMES = 10
 _LATENCY_TARGET_MS = 1e3 / 30.0
 
 
@@ -93,10 +100,13 @@ def _max_disparity(width):
 
 
 def frame_rate(size_name, repeat):
-    """Return one row per matcher variant: median ms per frame, fps, features, matches."""
+    """Return one row per matcher variant: ms per frame, fps, features, matches, accuracy."""
     from stereo_normal_ros.core.matching import MatcherConfig, StereoMatcher
     from stereo_normal_ros.ros.image_conversions import array_to_image, image_to_gray
+    from stereo_normal_ros.tools.real_pair import load_motorcycle
+    from stereo_normal_ros.tools.stereo_peers import judge
 
+    pair = load_motorcycle()
     left, right, _ = _images(_SIZES[size_name])
     messages = [array_to_image(image, 'rgb8') for image in (left, right)]
     width = left.shape[1]
@@ -114,14 +124,78 @@ def frame_rate(size_name, repeat):
                 matches = matcher.match(gray_left, gray_right)
                 times.append(time.perf_counter() - start)
             ms = 1e3 * float(np.median(times[1:]))
+            verdict = judge(pair, matches.uv_a, matches.uv_a[:, 0] - matches.uv_b[:, 0],
+                            _SIZES[size_name])
             rows.append({'size': f'{width}x{left.shape[0]}', 'variant': name,
                          'median_ms': ms, 'frames_per_s': 1e3 / ms,
                          'best_ms': 1e3 * float(np.min(times[1:])),
                          'features': int(matches.counts['features_a']),
-                         'matches': len(matches)})
+                         'matches': len(matches), 'judged': verdict.judged,
+                         'correct_percent': verdict.correct_percent,
+                         'median_depth_error_percent': verdict.median_depth_error_percent})
     finally:
         cv2.setNumThreads(threads)
     return rows
+
+
+def peers(size_name, repeat):
+    """
+    Return one row per dense peer (stereo_image_proc's StereoBM and StereoSGBM) at a size.
+
+    A frame is both rgb8 images to grey, the disparity and ``reprojectImageTo3D``,
+    on one core; SGBM, several times slower, times at most ``_SGBM_FRAMES`` frames.
+    """
+    from stereo_normal_ros.ros.image_conversions import array_to_image, image_to_gray
+    from stereo_normal_ros.tools.real_pair import load_motorcycle
+    from stereo_normal_ros.tools.stereo_peers import (
+        dense_matcher, dense_result, disparity_range, judge, PEERS, q_matrix, run_dense)
+
+    pair = load_motorcycle()
+    size = _SIZES[size_name]
+    left, right, calibration = _images(size)
+    messages = [array_to_image(image, 'rgb8') for image in (left, right)]
+    scale = 1.0 if size is None else size[0] / pair.left.shape[1]
+    disparities = disparity_range(float(np.nanmax(pair.disparity_px)) * scale)
+    q = q_matrix(calibration.focal_length_px, calibration.principal_point_left_px,
+                 calibration.baseline_m, calibration.doffs_px)
+    rows = []
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        for name in PEERS:
+            matcher = dense_matcher(name, disparities)
+            frames = repeat if name == 'StereoBM' else min(repeat, _SGBM_FRAMES)
+            times = []
+            for _ in range(frames + 1):             # the first frame warms up
+                start = time.perf_counter()
+                gray_left, gray_right = (image_to_gray(msg) for msg in messages)
+                disparity16, points = run_dense(matcher, gray_left, gray_right, q)
+                times.append(time.perf_counter() - start)
+            result = dense_result(disparity16, points)
+            verdict = judge(pair, result.uv, result.disparity_px, size)
+            ms = 1e3 * float(np.median(times[1:]))
+            rows.append({'size': f'{left.shape[1]}x{left.shape[0]}', 'peer': name,
+                         'disparities': disparities, 'frames': frames, 'median_ms': ms,
+                         'frames_per_s': 1e3 / ms, 'best_ms': 1e3 * float(np.min(times[1:])),
+                         'points': result.points, 'judged': verdict.judged,
+                         'correct_percent': verdict.correct_percent,
+                         'median_depth_error_percent': verdict.median_depth_error_percent})
+    finally:
+        cv2.setNumThreads(threads)
+    return rows
+
+
+def ratios(result):
+    """Return, per size, each peer's median ms over the default matcher's (same run)."""
+    ours = {row['size']: row for row in result['frame_rate']
+            if row['variant'].endswith('(default)')}
+    return [{'size': row['size'], 'peer': row['peer'],
+             'peer_over_matcher': row['median_ms'] / ours[row['size']]['median_ms'],
+             'correct_points_difference': ours[row['size']]['correct_percent']
+             - row['correct_percent'],
+             'depth_error_ratio': ours[row['size']]['median_depth_error_percent']
+             / row['median_depth_error_percent']}
+            for row in result['peers'] if row['size'] in ours]
 
 
 def latency(size_name, frames, encoding='rgb8'):
@@ -173,9 +247,11 @@ def latency(size_name, frames, encoding='rgb8'):
 
 def run(sizes=('real', '720p'), repeat=30, frames=100, with_latency=True, encoding='rgb8'):
     """Run the benchmark; return {'frame_rate': rows, 'latency': rows}."""
-    result = {'frame_rate': [], 'latency': []}
+    result = {'frame_rate': [], 'peers': [], 'ratios': [], 'latency': []}
     for size in sizes:
         result['frame_rate'] += frame_rate(size, repeat)
+        result['peers'] += peers(size, repeat)
+    result['ratios'] = ratios(result)
     if with_latency:
         for size in sizes:
             result['latency'].append(latency(size, frames, encoding))
@@ -210,6 +286,23 @@ def _command(args):
         print(f'  {row["size"]:<9} {row["variant"]:<27} {row["median_ms"]:>9.2f} '
               f'{row["frames_per_s"]:>9.1f} {row["best_ms"]:>8.2f} {row["features"]:>9} '
               f'{row["matches"]:>8}')
+    print(f'  {"":<9} {"":<27} {"judged":>9} {"correct %":>9} {"depth err %":>11}')
+    for row in result['frame_rate']:
+        print(f'  {row["size"]:<9} {row["variant"]:<27} {row["judged"]:>9} '
+              f'{row["correct_percent"]:>9.1f} {row["median_depth_error_percent"]:>11.3f}')
+    print('dense peers as stereo_image_proc runs them (same frames, one core; disparity and '
+          'reprojectImageTo3D), correct = within 1 px of the ground truth:')
+    print(f'  {"size":<9} {"peer":<11} {"range":>5} {"ms/frame":>9} {"points":>8} '
+          f'{"judged":>8} {"correct %":>9} {"depth err %":>11}')
+    for row in result['peers']:
+        print(f'  {row["size"]:<9} {row["peer"]:<11} {row["disparities"]:>5} '
+              f'{row["median_ms"]:>9.2f} {row["points"]:>8} {row["judged"]:>8} '
+              f'{row["correct_percent"]:>9.1f} {row["median_depth_error_percent"]:>11.3f}')
+    for row in result['ratios']:
+        print(f'  {row["size"]:<9} {row["peer"]} / matcher (default): '
+              f'{row["peer_over_matcher"]:.2f}x the time; the matcher\'s correct share '
+              f'{row["correct_points_difference"]:+.1f} points, its depth error '
+              f'{row["depth_error_ratio"]:.2f}x theirs')
     for row in result['frame_rate']:
         if row['size'] == '1280x720' and row['variant'].endswith('(default)'):
             verdict = 'meets' if row['frames_per_s'] >= _FRAME_TARGET_FPS else 'misses'

@@ -23,6 +23,18 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
         assert row['size'] == '741x500' and row['features'] == 2000
         assert row['matches'] > 300 and 0 < row['best_ms'] <= row['median_ms']
         assert row['frames_per_s'] == pytest.approx(1e3 / row['median_ms'])
+        assert row['judged'] > 300 and 70.0 < row['correct_percent'] <= 100.0
+    peers = {row['peer']: row for row in result['peers']}
+    assert sorted(peers) == ['StereoBM', 'StereoSGBM']
+    for row in peers.values():
+        assert row['size'] == '741x500' and row['disparities'] == 64 and row['frames'] == 2
+        assert row['points'] > 200_000 and 0 < row['best_ms'] <= row['median_ms']
+        assert 85.0 < row['correct_percent'] < 100.0
+        assert 0.0 < row['median_depth_error_percent'] < 1.0
+    assert peers['StereoBM']['points'] == 282_594        # stereo_image_proc's defaults
+    assert [row['peer'] for row in result['ratios']] == ['StereoBM', 'StereoSGBM']
+    for row in result['ratios']:
+        assert row['peer_over_matcher'] > 0.0
     [row] = result['latency']
     assert row['frames'] == 3 and row['pairs'] > 300 and row['encoding'] == 'rgb8'
     assert 0 < row['to_pairs_p50_ms'] <= row['p50_ms'] <= row['p99_ms'] <= row['max_ms']
