@@ -160,3 +160,26 @@ def test_sift_and_akaze_match_the_real_pair(detector):
     error = np.abs(matches.uv_a[:, 0] - matches.uv_b[:, 0] - truth)[judged]
     assert judged.sum() > 200
     assert np.mean(error <= 1.0) > 0.85 and np.median(error) < 0.3
+
+
+@pytest.mark.parametrize('size', [None, (1280, 720)])
+def test_the_real_pair_is_matched_as_well_as_stereo_image_proc(size):
+    from stereo_normal_ros.tools.stereo_peers import (
+        dense_matcher, dense_result, disparity_range, judge, q_matrix, run_dense)
+    pair = load_motorcycle()
+    images = [pair.left, pair.right]
+    if size is not None:
+        images = [cv2.resize(image, size, interpolation=cv2.INTER_LINEAR) for image in images]
+    gray = [cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in images]
+    scale = gray[0].shape[1] / pair.left.shape[1]
+    matches = StereoMatcher(MatcherConfig(max_disparity_px=round(80.0 * scale))).match(*gray)
+    ours = judge(pair, matches.uv_a, matches.uv_a[:, 0] - matches.uv_b[:, 0], size)
+    c = pair.calibration
+    q = q_matrix(c.focal_length_px * scale, c.principal_point_left_px, c.baseline_m,
+                 c.doffs_px * scale)
+    bm = dense_matcher('StereoBM', disparity_range(float(np.nanmax(pair.disparity_px)) * scale))
+    dense = dense_result(*run_dense(bm, *gray, q))
+    theirs = judge(pair, dense.uv, dense.disparity_px, size)
+    assert ours.judged > 800
+    assert ours.correct_percent >= theirs.correct_percent - 1.0
+    assert ours.median_depth_error_percent <= theirs.median_depth_error_percent
