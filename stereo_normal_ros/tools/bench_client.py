@@ -120,8 +120,8 @@ class Stream:
     def __init__(self, scene, pairs, seed=0):
         from rclpy.serialization import serialize_message
         from std_msgs.msg import Header
-        from stereo_normal_ros.tools.scene import keypoint_pairs_message, optical_frame
         from stereo_normal_ros.tools.scene import simulate_frame
+        from stereo_normal_ros.tools.scene_messages import keypoint_pairs_message, optical_frame
 
         frame = simulate_frame(scene, np.random.default_rng(seed), pairs)
         header = Header(frame_id=optical_frame(scene.triangulation_pair[0]))
@@ -230,7 +230,7 @@ class Measurer:
 
     def wait_ready(self):
         """Wait until every SUT is matched and the node (if any) has its rig."""
-        from stereo_normal_ros.tools.scene import camera_info_message
+        from stereo_normal_ros.tools.scene_messages import camera_info_message
         from std_msgs.msg import Header
 
         self.spin_until(lambda: all(c.matched() for c in self.channels.values()),

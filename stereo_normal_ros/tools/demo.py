@@ -319,7 +319,7 @@ class _Session:
                 self.diagnostics_count += 1
 
     def _publish_camera_info(self):
-        from stereo_normal_ros.tools.scene import camera_info_message
+        from stereo_normal_ros.tools.scene_messages import camera_info_message
         header = self._header()
         for name, publisher in self.info_pubs.items():
             publisher.publish(camera_info_message(self.scene, name, header))
@@ -416,8 +416,8 @@ class _Session:
 
     def _triangulate_frames(self):
         from stereo_normal_ros.core.geometry import triangulate
-        from stereo_normal_ros.tools.scene import DEFAULT_PIXEL_NOISE_PX, keypoint_pairs_message
-        from stereo_normal_ros.tools.scene import optical_frame, simulate_frame
+        from stereo_normal_ros.tools.scene import DEFAULT_PIXEL_NOISE_PX, simulate_frame
+        from stereo_normal_ros.tools.scene_messages import keypoint_pairs_message, optical_frame
 
         scene = self.scene
         left, right = scene.triangulation_pair
@@ -538,8 +538,8 @@ class _Session:
 
     def _correct_principal_points(self):
         from std_srvs.srv import Trigger
-        from stereo_normal_ros.tools.scene import reference_observations_message
         from stereo_normal_ros.tools.scene import simulate_reference_marks
+        from stereo_normal_ros.tools.scene_messages import reference_observations_message
 
         scene = self.scene
         marks = simulate_reference_marks(scene, self.rng, _N_MARKS, noise_px=_MARK_NOISE_PX)

@@ -57,7 +57,7 @@ class TrackSteps:
     def _triangulate(self, tracks, what):
         """Publish one frame of tracks; return the node's (N, 5) columns."""
         from stereo_normal_ros.tools.demo import DemoError, read_points
-        from stereo_normal_ros.tools.scene import keypoint_tracks_message
+        from stereo_normal_ros.tools.scene_messages import keypoint_tracks_message
         session = self.session
         header = session._header()
         key = (header.stamp.sec, header.stamp.nanosec)

@@ -27,19 +27,18 @@ the camera with centre ``K`` is at pixel
 
 Occlusion is not modelled. Everything random comes from a
 ``numpy.random.Generator`` the caller passes (seeded
-``np.random.default_rng``). This module imports numpy and message types,
-never rclpy's node machinery.
+``np.random.default_rng``). This module is numpy (and the maths' rig); the
+messages of a scene are built by :mod:`stereo_normal_ros.tools.scene_messages`.
 """
 
 from dataclasses import dataclass
 import math
 import pathlib
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
-from sensor_msgs.msg import CameraInfo
-from std_msgs.msg import Header
+from numpy.typing import ArrayLike
 from stereo_normal_ros.core.geometry import NormalStereoRig
-from stereo_normal_ros.ros.conversions import KEYPOINT_PAIR_FIELDS, make_point_cloud
 import yaml
 
 __all__ = [
@@ -53,13 +52,7 @@ __all__ = [
     'RoverScene',
     'SceneCamera',
     'TrackFrame',
-    'camera_info_message',
-    'keypoint_pairs_message',
-    'keypoint_tracks_message',
     'load_node_parameters',
-    'optical_frame',
-    'reference_observation_fields',
-    'reference_observations_message',
     'simulate_frame',
     'simulate_reference_marks',
     'simulate_tracks',
@@ -95,7 +88,7 @@ _WRONG_ROW_OFFSET_PX = 3.0
 _WRONG_MIN_SHIFT_PX = 3.0
 
 
-def load_node_parameters(path):
+def load_node_parameters(path: Union[str, pathlib.Path]) -> Dict[str, Any]:
     """
     Read the node's ``ros__parameters`` from a ROS 2 parameter YAML file.
 
@@ -168,7 +161,7 @@ class SceneCamera:
     projection_tx_px: float
 
     @property
-    def true_principal_point_px(self):
+    def true_principal_point_px(self) -> np.ndarray:
         """Principal point the images are made with, shape (2,), pixels."""
         return self.principal_point_px + self.principal_point_error_px
 
@@ -214,22 +207,25 @@ class RoverScene:
     """
 
     base_frame: str
-    camera_names: tuple
-    cameras: tuple
+    camera_names: Tuple[str, ...]
+    cameras: Tuple[SceneCamera, ...]
     optical_axis: np.ndarray
     image_x_axis: np.ndarray
     image_y_axis: np.ndarray
-    triangulation_pair: tuple
+    triangulation_pair: Tuple[str, str]
     pair_rig: NormalStereoRig
     max_epipolar_error_px: float
-    depth_limits_m: tuple
+    depth_limits_m: Tuple[float, float]
     rocks: np.ndarray
 
     @classmethod
-    def from_parameters(cls, parameters, rng, *, focal_length_px=DEFAULT_FOCAL_LENGTH_PX,
-                        image_size_px=DEFAULT_IMAGE_SIZE_PX,
-                        principal_point_px=DEFAULT_PRINCIPAL_POINT_PX,
-                        principal_point_errors_px=None):
+    def from_parameters(
+            cls, parameters: Mapping[str, Any], rng: np.random.Generator, *,
+            focal_length_px: float = DEFAULT_FOCAL_LENGTH_PX,
+            image_size_px: Tuple[int, int] = DEFAULT_IMAGE_SIZE_PX,
+            principal_point_px: Sequence[float] = DEFAULT_PRINCIPAL_POINT_PX,
+            principal_point_errors_px: Optional[Mapping[str, Sequence[float]]] = None,
+    ) -> 'RoverScene':
         """
         Build the scene from the node's parameters.
 
@@ -308,7 +304,8 @@ class RoverScene:
             rocks=_random_rocks(rng))
 
     @classmethod
-    def from_config_file(cls, path, rng, **options):
+    def from_config_file(cls, path: Union[str, pathlib.Path], rng: np.random.Generator,
+                         **options: Any) -> 'RoverScene':
         """
         Build the scene from a node parameter file.
 
@@ -333,7 +330,7 @@ class RoverScene:
         """
         return cls.from_parameters(load_node_parameters(path), rng, **options)
 
-    def camera(self, name):
+    def camera(self, name: str) -> SceneCamera:
         """
         Return the camera called `name`.
 
@@ -348,7 +345,8 @@ class RoverScene:
                 return camera
         raise ValueError(f'no camera {name!r} in the rig {self.camera_names}')
 
-    def project(self, points_base_m, camera_name, *, true_principal_point=True):
+    def project(self, points_base_m: ArrayLike, camera_name: str, *,
+                true_principal_point: bool = True) -> np.ndarray:
         """
         Project base-frame points into one camera's image.
 
@@ -389,7 +387,8 @@ class RoverScene:
             else camera.principal_point_px
         return offsets + centre
 
-    def in_image(self, uv_px, camera_name, margin_px=0.0):
+    def in_image(self, uv_px: ArrayLike, camera_name: str,
+                 margin_px: float = 0.0) -> np.ndarray:
         """
         Return which pixels lie inside a camera's image, `margin_px` from its border.
 
@@ -413,12 +412,12 @@ class RoverScene:
                 & (uv[:, 1] >= margin_px) & (uv[:, 1] <= camera.height_px - 1 - margin_px))
 
     @property
-    def anchors_m(self):
+    def anchors_m(self) -> np.ndarray:
         """Camera centres along the image axes (i, j), shape (n, 2), metres."""
         positions = np.stack([camera.position_m for camera in self.cameras])
         return positions @ np.stack([self.image_x_axis, self.image_y_axis]).T
 
-    def gauge_basis(self):
+    def gauge_basis(self) -> np.ndarray:
         """
         Return the directions of principal-point corrections that concurrency cannot see.
 
@@ -440,7 +439,8 @@ class RoverScene:
         basis[2] = (anchors - anchors.mean(axis=0)).ravel()
         return basis / np.linalg.norm(basis, axis=1, keepdims=True)
 
-    def predicted_error_m(self, points_base_m, noise_px):
+    def predicted_error_m(self, points_base_m: ArrayLike,
+                          noise_px: float) -> Tuple[np.ndarray, np.ndarray]:
         """
         Return the first-order 3-D error scale of the pair's triangulation.
 
@@ -530,13 +530,14 @@ class KeypointFrame:
     points_base_m: np.ndarray
     wrong_match: np.ndarray
 
-    def __len__(self):
+    def __len__(self) -> int:
         """Return the number of pairs."""
         return int(self.points_base_m.shape[0])
 
 
-def simulate_frame(scene, rng, n_pairs=2000, *, noise_px=DEFAULT_PIXEL_NOISE_PX,
-                   wrong_match_fraction=DEFAULT_WRONG_MATCH_FRACTION):
+def simulate_frame(scene: RoverScene, rng: np.random.Generator, n_pairs: int = 2000, *,
+                   noise_px: float = DEFAULT_PIXEL_NOISE_PX,
+                   wrong_match_fraction: float = DEFAULT_WRONG_MATCH_FRACTION) -> KeypointFrame:
     """
     Simulate one frame of matched keypoint pairs of the triangulating pair.
 
@@ -623,17 +624,18 @@ class TrackFrame:
 
     """
 
-    camera_names: tuple
+    camera_names: Tuple[str, ...]
     uv_px: np.ndarray
     points_base_m: np.ndarray
     wrong_match: np.ndarray
 
-    def __len__(self):
+    def __len__(self) -> int:
         """Return the number of tracks."""
         return int(self.points_base_m.shape[0])
 
 
-def simulate_tracks(scene, rng, frame, *, noise_px=DEFAULT_PIXEL_NOISE_PX):
+def simulate_tracks(scene: RoverScene, rng: np.random.Generator, frame: KeypointFrame, *,
+                    noise_px: float = DEFAULT_PIXEL_NOISE_PX) -> TrackFrame:
     """
     Track the features of a frame of pairs over every camera of the rig.
 
@@ -694,16 +696,17 @@ class ReferenceMarks:
 
     """
 
-    camera_names: tuple
+    camera_names: Tuple[str, ...]
     points_base_m: np.ndarray
     uv_px: np.ndarray
 
-    def __len__(self):
+    def __len__(self) -> int:
         """Return the number of marks."""
         return int(self.points_base_m.shape[0])
 
 
-def simulate_reference_marks(scene, rng, n_marks=30, *, noise_px=DEFAULT_MARK_NOISE_PX):
+def simulate_reference_marks(scene: RoverScene, rng: np.random.Generator, n_marks: int = 30, *,
+                             noise_px: float = DEFAULT_MARK_NOISE_PX) -> ReferenceMarks:
     """
     Simulate reference marks 3-10 m ahead, seen by all cameras of the rig.
 
@@ -752,131 +755,3 @@ def simulate_reference_marks(scene, rng, n_marks=30, *, noise_px=DEFAULT_MARK_NO
     points.setflags(write=False)
     uv.setflags(write=False)
     return ReferenceMarks(camera_names=scene.camera_names, points_base_m=points, uv_px=uv)
-
-
-# --------------------------------------------------------------------------
-# Messages
-# --------------------------------------------------------------------------
-
-def _copy_header(header, frame_id):
-    copy = Header(frame_id=frame_id)
-    copy.stamp.sec = header.stamp.sec
-    copy.stamp.nanosec = header.stamp.nanosec
-    return copy
-
-
-def optical_frame(camera_name):
-    """Return the optical frame id of a camera, ``<camera>_optical_frame``."""
-    return f'{camera_name}_optical_frame'
-
-
-def camera_info_message(scene, camera_name, header):
-    """
-    Build the sensor_msgs/CameraInfo of one camera, as a rectified camera.
-
-    Parameters
-    ----------
-    scene : RoverScene
-        Rig.
-    camera_name : str
-        Which camera.
-    header : std_msgs.msg.Header
-        Its stamp is used; the frame is the camera's optical frame.
-
-    Returns
-    -------
-    sensor_msgs.msg.CameraInfo
-        ``K = P[:, :3]`` with the *stated* principal point, ``D`` five zeros
-        (plumb_bob), ``R`` identity, ``P[0, 3] = -fx B`` for the right camera
-        of the pair.
-
-    """
-    camera = scene.camera(camera_name)
-    f = camera.focal_length_px
-    cx, cy = (float(value) for value in camera.principal_point_px)
-    msg = CameraInfo()
-    msg.header = _copy_header(header, optical_frame(camera_name))
-    msg.width = camera.width_px
-    msg.height = camera.height_px
-    msg.distortion_model = 'plumb_bob'
-    msg.d = [0.0] * 5
-    msg.k = [f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0]
-    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    msg.p = [f, 0.0, cx, camera.projection_tx_px, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
-    return msg
-
-
-def keypoint_pairs_message(frame, header, frame_id=None):
-    """
-    Build the ``keypoint_pairs`` PointCloud2 of a frame.
-
-    Parameters
-    ----------
-    frame : KeypointFrame
-        The pairs.
-    header : std_msgs.msg.Header
-        Stamp (and frame, unless `frame_id` is given) of the cloud.
-    frame_id : str, optional
-        Frame to put in the header instead of ``header.frame_id``.
-
-    Returns
-    -------
-    sensor_msgs.msg.PointCloud2
-        One point per pair, float32 fields ``u_left, v_left, u_right,
-        v_right``, pixels.
-
-    """
-    header = _copy_header(header, header.frame_id if frame_id is None else frame_id)
-    columns = np.column_stack([frame.uv_left_px, frame.uv_right_px])
-    return make_point_cloud(header, columns, KEYPOINT_PAIR_FIELDS, np.float32)
-
-
-def keypoint_tracks_message(tracks, header):
-    """
-    Build the ``keypoint_tracks`` PointCloud2 of a frame of tracks.
-
-    Parameters
-    ----------
-    tracks : TrackFrame
-        The tracks.
-    header : std_msgs.msg.Header
-        Stamp and frame of the cloud.
-
-    Returns
-    -------
-    sensor_msgs.msg.PointCloud2
-        One point per track, float32 fields ``u_<camera>, v_<camera>`` for
-        each camera in ``tracks.camera_names`` order, pixels (NaN: unseen).
-
-    """
-    columns = tracks.uv_px.reshape(len(tracks), 2 * len(tracks.camera_names))
-    return make_point_cloud(_copy_header(header, header.frame_id), columns,
-                            reference_observation_fields(tracks.camera_names), np.float32)
-
-
-def reference_observation_fields(camera_names):
-    """Return the field names ``u_<c>, v_<c>`` of a reference-observation cloud."""
-    return tuple(name for camera in camera_names for name in (f'u_{camera}', f'v_{camera}'))
-
-
-def reference_observations_message(marks, header):
-    """
-    Build the ``reference_observations`` PointCloud2 of the marks.
-
-    Parameters
-    ----------
-    marks : ReferenceMarks
-        The observations.
-    header : std_msgs.msg.Header
-        Stamp and frame of the cloud.
-
-    Returns
-    -------
-    sensor_msgs.msg.PointCloud2
-        One point per mark, float32 fields ``u_<camera>, v_<camera>`` for
-        each camera in ``marks.camera_names`` order, pixels (NaN: unseen).
-
-    """
-    columns = marks.uv_px.reshape(len(marks), 2 * len(marks.camera_names))
-    return make_point_cloud(header, columns, reference_observation_fields(marks.camera_names),
-                            np.float32)

@@ -105,10 +105,11 @@ def build_records():
     """
     from stereo_normal_ros.ros.conversions import make_point_cloud
     from stereo_normal_ros.tools.scene import (
-        camera_info_message, DEFAULT_MARK_NOISE_PX, DEFAULT_PIXEL_NOISE_PX,
-        DEFAULT_WRONG_MATCH_FRACTION,
-        keypoint_pairs_message, optical_frame, reference_observations_message, RoverScene,
+        DEFAULT_MARK_NOISE_PX, DEFAULT_PIXEL_NOISE_PX, DEFAULT_WRONG_MATCH_FRACTION, RoverScene,
         simulate_frame, simulate_reference_marks)
+    from stereo_normal_ros.tools.scene_messages import (
+        camera_info_message, keypoint_pairs_message, optical_frame,
+        reference_observations_message)
 
     rng = np.random.default_rng(SEED)
     scene = RoverScene.from_config_file(default_config_file(), rng)

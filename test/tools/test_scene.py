@@ -14,14 +14,14 @@ from stereo_normal_ros.ros.conversions import camera_model_from_info
 from stereo_normal_ros.ros.conversions import KEYPOINT_PAIR_FIELDS
 from stereo_normal_ros.ros.conversions import read_keypoint_pairs
 from stereo_normal_ros.ros.conversions import read_reference_observations
-from stereo_normal_ros.tools.scene import camera_info_message
-from stereo_normal_ros.tools.scene import keypoint_pairs_message
 from stereo_normal_ros.tools.scene import load_node_parameters
-from stereo_normal_ros.tools.scene import reference_observation_fields
-from stereo_normal_ros.tools.scene import reference_observations_message
 from stereo_normal_ros.tools.scene import RoverScene
 from stereo_normal_ros.tools.scene import simulate_frame
 from stereo_normal_ros.tools.scene import simulate_reference_marks
+from stereo_normal_ros.tools.scene_messages import camera_info_message
+from stereo_normal_ros.tools.scene_messages import keypoint_pairs_message
+from stereo_normal_ros.tools.scene_messages import reference_observation_fields
+from stereo_normal_ros.tools.scene_messages import reference_observations_message
 
 CONFIG = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'stereo_normal.yaml'
 
@@ -218,7 +218,8 @@ def test_bad_parameters_are_rejected(tmp_path):
 
 def test_tracks_keep_the_pair_pixels_and_add_the_other_cameras(scene):
     from stereo_normal_ros.core.nview import NormalRig, triangulate_tracks
-    from stereo_normal_ros.tools.scene import keypoint_tracks_message, simulate_tracks
+    from stereo_normal_ros.tools.scene import simulate_tracks
+    from stereo_normal_ros.tools.scene_messages import keypoint_tracks_message
     rng = np.random.default_rng(7)
     frame = simulate_frame(scene, rng, 400, noise_px=0.0, wrong_match_fraction=0.0)
     tracks = simulate_tracks(scene, rng, frame, noise_px=0.0)
