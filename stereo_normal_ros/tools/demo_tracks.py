@@ -9,12 +9,27 @@ used it reads the node's drift monitor on ``/diagnostics``, which has to
 find the top camera's injected principal-point offset from those ordinary
 tracks alone; after the correction it publishes the tracks again and
 compares the three-view points with the pair's on the same features.
-Used by :mod:`stereo_normal_ros.tools.demo` (its session does the spinning).
+Used by :mod:`stereo_normal_ros.tools.demo_session` (the session does the
+spinning).
 """
+
+import argparse
+from typing import Any, Callable, Dict, List, Mapping, Optional, Protocol, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-__all__ = ['TrackSteps']
+from stereo_normal_ros.tools.demo_report import DemoError, median, pair_text, percentile
+from stereo_normal_ros.tools.demo_report import read_points
+
+if TYPE_CHECKING:
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile
+    from std_msgs.msg import Header
+    from stereo_normal_ros.tools.scene import KeypointFrame, RoverScene
+
+__all__ = ['TrackSession', 'TrackSteps']
 
 _TRACK_FIELDS = ('x', 'y', 'z', 'views', 'residual_px')
 # The drift monitor must find the injected offsets, modulo the gauge, this
@@ -23,10 +38,36 @@ _DRIFT_TOLERANCE_PX = 0.2
 _DIAGNOSTICS_TIMEOUT_S = 5.0
 
 
-class TrackSteps:
-    """The tracks part of one demo session."""
+class TrackSession(Protocol):
+    """What the tracks need of the demo's session (its node, scene and spinning)."""
 
-    def __init__(self, session):
+    args: argparse.Namespace
+    node: 'Node'
+    scene: 'RoverScene'
+    diagnostics: Dict[str, str]
+    diagnostics_status: Optional['DiagnosticStatus']
+    diagnostics_count: int
+
+    def header(self) -> 'Header':
+        """Return a header stamped now, with no frame."""
+
+    def spin_until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Spin until `predicate()` holds; raise DemoError naming `what` on timeout."""
+
+
+class TrackSteps:
+    """
+    The tracks part of one demo session.
+
+    Parameters
+    ----------
+    session : TrackSession
+        The session whose node publishes, subscribes and spins
+        (:class:`~stereo_normal_ros.tools.demo_session.DemoSession`).
+
+    """
+
+    def __init__(self, session: TrackSession) -> None:
         self.session = session
         self.rng = np.random.default_rng(session.args.seed + 2)
         self.outputs = {}
@@ -35,7 +76,7 @@ class TrackSteps:
         self.drift = None
         self.comparison = None
 
-    def create(self, reliable):
+    def create(self, reliable: 'QoSProfile') -> Dict[str, type]:
         """Create the publisher and subscription; return the topics to record."""
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import PointCloud2
@@ -46,7 +87,7 @@ class TrackSteps:
             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         return {'/keypoint_tracks': PointCloud2, '/track_points': PointCloud2}
 
-    def matched(self):
+    def matched(self) -> bool:
         """Return whether the node (and the recorder) take tracks and give points."""
         return (self.publisher.get_subscription_count() >= 2
                 and self.subscription.get_publisher_count() >= 1)
@@ -56,19 +97,18 @@ class TrackSteps:
 
     def _triangulate(self, tracks, what):
         """Publish one frame of tracks; return the node's (N, 5) columns."""
-        from stereo_normal_ros.tools.demo import DemoError, read_points
         from stereo_normal_ros.tools.scene_messages import keypoint_tracks_message
         session = self.session
-        header = session._header()
+        header = session.header()
         key = (header.stamp.sec, header.stamp.nanosec)
         self.publisher.publish(keypoint_tracks_message(tracks, header))
-        session._spin_until(lambda: key in self.outputs, 5.0, f'track_points of {what}')
+        session.spin_until(lambda: key in self.outputs, 5.0, f'track_points of {what}')
         columns = read_points(self.outputs.pop(key), _TRACK_FIELDS)
         if columns.shape[0] != len(tracks):
             raise DemoError(f'{what}: {len(tracks)} tracks in, {columns.shape[0]} points out')
         return columns
 
-    def send_frame(self, frame, index):
+    def send_frame(self, frame: 'KeypointFrame', index: int) -> None:
         """Publish the tracks of a frame's features (after its pairs)."""
         from stereo_normal_ros.tools.scene import simulate_tracks
         tracks = simulate_tracks(self.session.scene, self.rng, frame)
@@ -77,16 +117,15 @@ class TrackSteps:
 
     # -- before any mark: the drift monitor -----------------------------------
 
-    def drift_monitor(self):
+    def drift_monitor(self) -> List[str]:
         """Read the drift monitor after the frames; print it; return failures."""
         from diagnostic_msgs.msg import DiagnosticStatus
-        from stereo_normal_ros.tools.demo import _pair_text
         session = self.session
         scene = session.scene
         seen = session.diagnostics_count
         # The next status is published after the node has taken every frame.
-        session._spin_until(lambda: session.diagnostics_count > seen, _DIAGNOSTICS_TIMEOUT_S,
-                            'a /diagnostics status after the frames of tracks')
+        session.spin_until(lambda: session.diagnostics_count > seen, _DIAGNOSTICS_TIMEOUT_S,
+                           'a /diagnostics status after the frames of tracks')
         status, values = session.diagnostics_status, session.diagnostics
         offsets, errors = {}, {}
         for name in scene.camera_names:
@@ -110,7 +149,7 @@ class TrackSteps:
         print(f'  {"camera":<8} {"injected (du, dv)":>20} {"drift estimate":>20} '
               f'{"standard error":>18}', flush=True)
         for name in scene.camera_names:
-            print(f'  {name:<8} {_pair_text(injected[name]):>20} {_pair_text(offsets[name]):>20} '
+            print(f'  {name:<8} {pair_text(injected[name]):>20} {pair_text(offsets[name]):>20} '
                   f'{f"({errors[name][0]:.3f}, {errors[name][1]:.3f}) px":>18}', flush=True)
         print(f'  difference modulo the gauge: {error:.3f} px; /diagnostics level '
               f'{"WARN" if warned else "not WARN"}', flush=True)
@@ -125,9 +164,8 @@ class TrackSteps:
 
     # -- after the correction: three views vs the pair ------------------------
 
-    def three_views(self, results):
+    def three_views(self, results: Sequence[Mapping[str, Any]]) -> List[str]:
         """Triangulate the frames' tracks again, compare with the pair; return failures."""
-        from stereo_normal_ros.tools.demo import _median, _percentile
         again = [self._triangulate(tracks, f'frame {index + 1} after the correction')
                  for index, tracks in enumerate(self.frames)]
         truth = np.concatenate([tracks.points_base_m for tracks in self.frames])
@@ -140,12 +178,12 @@ class TrackSteps:
         both = pair_valid & three_valid & ~wrong
         pair_errors = np.linalg.norm(pair[both] - truth[both], axis=1)
         three_errors = np.linalg.norm(three[both] - truth[both], axis=1)
-        self.comparison = {'three': _median(three_errors), 'pair': _median(pair_errors)}
+        self.comparison = {'three': median(three_errors), 'pair': median(pair_errors)}
         before_valid = float(np.mean(np.all(np.isfinite(before), axis=1)))
         print(f'three views vs the pair on the same features (after the correction): '
               f'{int(both.sum())} correct matches valid in both; median error '
-              f'{_median(three_errors):.3f} m vs {_median(pair_errors):.3f} m, p95 '
-              f'{_percentile(three_errors, 95):.3f} m vs {_percentile(pair_errors, 95):.3f} m; '
+              f'{median(three_errors):.3f} m vs {median(pair_errors):.3f} m, p95 '
+              f'{percentile(three_errors, 95):.3f} m vs {percentile(pair_errors, 95):.3f} m; '
               f'wrong matches accepted {int((three_valid & wrong).sum())} vs '
               f'{int((pair_valid & wrong).sum())} of {int(wrong.sum())}', flush=True)
         print(f'  before the correction {100.0 * before_valid:.1f} % of the tracks passed '
@@ -157,7 +195,7 @@ class TrackSteps:
                             'same features')
         return failures
 
-    def summary_text(self):
+    def summary_text(self) -> str:
         """Return the tracks part of the summary line."""
         top = self.drift['offsets'].get('top') if self.drift else None
         found = f'top {_short(top)} px' if top is not None else 'the offsets'
