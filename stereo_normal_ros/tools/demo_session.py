@@ -125,7 +125,7 @@ class DemoSession:
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import CameraInfo, PointCloud2
         from std_srvs.srv import Trigger
-        from stereo_normal_ros.tools.bag import BagRecorder
+        from stereo_normal_ros.tools.bag_live import BagRecorder
 
         scene = self.scene
         self.context = rclpy.Context()

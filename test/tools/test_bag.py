@@ -18,15 +18,15 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 from stereo_normal_ros.ros.conversions import make_point_cloud
 from stereo_normal_ros.tools.bag import bag_topics
-from stereo_normal_ros.tools.bag import BagPlayer
 from stereo_normal_ros.tools.bag import BagRecord
-from stereo_normal_ros.tools.bag import BagRecorder
 from stereo_normal_ros.tools.bag import deserialize_record
 from stereo_normal_ros.tools.bag import message_class
 from stereo_normal_ros.tools.bag import message_type_name
 from stereo_normal_ros.tools.bag import read_bag
 from stereo_normal_ros.tools.bag import serialize_record
 from stereo_normal_ros.tools.bag import write_bag
+from stereo_normal_ros.tools.bag_live import BagPlayer
+from stereo_normal_ros.tools.bag_live import BagRecorder
 import yaml
 
 T0_NS = 1_700_000_000_000_000_000

@@ -28,8 +28,9 @@ from sensor_msgs.msg import PointCloud2, PointField
 from std_srvs.srv import Trigger
 from stereo_normal_ros.core.correction import correct_principal_points
 from stereo_normal_ros.ros.node import NODE_NAME, POINT_FIELDS, TriangulationNode
-from stereo_normal_ros.tools.bag import bag_topics, BagPlayer, BagRecorder, deserialize_record
+from stereo_normal_ros.tools.bag import bag_topics, deserialize_record
 from stereo_normal_ros.tools.bag import read_bag, serialize_record, write_bag
+from stereo_normal_ros.tools.bag_live import BagPlayer, BagRecorder
 from stereo_normal_ros.tools.ros_env import default_config_file
 from stereo_normal_ros.tools.scene import RoverScene
 import yaml
