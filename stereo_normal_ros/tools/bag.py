@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import functools
 import importlib
 import pathlib
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Final, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
 from rclpy.duration import Duration
 from rclpy.qos import QoSProfile
@@ -53,7 +53,7 @@ __all__ = [
 ]
 
 #: rosbag2 metadata version written (Jazzy's).
-BAG_VERSION = 9
+BAG_VERSION: Final = 9
 #: Storage names accepted by the writers.
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 
@@ -222,10 +222,16 @@ class BagWriter:
         plugin = _storage_plugin(storage)
         if self.path.exists():
             raise FileExistsError(f'{self.path} exists; a bag is written into a new directory')
-        self._writer = Writer(self.path, version=BAG_VERSION, storage_plugin=plugin)
+        self._writer: Optional[Writer] = Writer(self.path, version=BAG_VERSION,
+                                                storage_plugin=plugin)
         self._writer.open()
-        self._connections = {}
-        self.counts = {}
+        self._connections: Dict[str, Any] = {}
+        self.counts: Dict[str, int] = {}
+
+    def _open_writer(self) -> Writer:
+        if self._writer is None:
+            raise ValueError(f'the bag {self.path} is closed')
+        return self._writer
 
     def add_topic(self, topic: str, msgtype: str,
                   qos_profiles: Sequence[QoSProfile] = ()) -> None:
@@ -255,7 +261,7 @@ class BagWriter:
                 raise ValueError(f'topic {topic} has type {known.msgtype}, not {msgtype}')
             return
         try:
-            connection = self._writer.add_connection(
+            connection = self._open_writer().add_connection(
                 topic, msgtype, typestore=_typestore(), serialization_format='cdr',
                 offered_qos_profiles=[_to_bag_qos(profile) for profile in qos_profiles])
         except (KeyError, WriterError) as exc:
@@ -266,8 +272,8 @@ class BagWriter:
     def write(self, record: BagRecord) -> None:
         """Write one :class:`BagRecord`, registering its topic if new."""
         self.add_topic(record.topic, record.msgtype)
-        self._writer.write(self._connections[record.topic], int(record.timestamp_ns),
-                           record.data)
+        self._open_writer().write(self._connections[record.topic], int(record.timestamp_ns),
+                                  record.data)
         self.counts[record.topic] += 1
 
     def close(self) -> None:
@@ -316,7 +322,7 @@ def write_bag(path: BagPath, records: Iterable[BagRecord], *, storage: str = 'mc
 
     """
     records = list(records)
-    types = {}
+    types: Dict[str, str] = {}
     for record in records:
         types.setdefault(record.topic, record.msgtype)
     with BagWriter(path, storage=storage) as writer:
@@ -399,7 +405,7 @@ def bag_topics(path: BagPath) -> Dict[str, Tuple[str, int]]:
     """
     reader = _open_reader(path)
     try:
-        return {topic: (info.msgtype, int(info.msgcount))
+        return {topic: (str(info.msgtype), int(info.msgcount))
                 for topic, info in reader.topics.items()}
     finally:
         reader.close()

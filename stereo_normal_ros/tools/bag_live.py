@@ -17,7 +17,7 @@ import functools
 import queue
 import threading
 import time
-from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Union
+from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Tuple, Union
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
@@ -81,8 +81,8 @@ class BagPlayer:
     def __init__(self, node: Node, records: Iterable[BagRecord], *,
                  qos_profile: QoSChoice = None) -> None:
         self.records = sorted(records, key=lambda record: record.timestamp_ns)
-        self.publishers = {}
-        types = {}
+        self.publishers: Dict[str, Any] = {}
+        types: Dict[str, str] = {}
         for record in self.records:
             if types.setdefault(record.topic, record.msgtype) != record.msgtype:
                 raise ValueError(f'topic {record.topic} has two types: '
@@ -209,7 +209,7 @@ class BagRecorder:
                  storage: str = 'mcap', qos_profile: QoSChoice = None) -> None:
         self._node = node
         self._lock = threading.Lock()
-        self._types = {}
+        self._types: Dict[str, str] = {}
         for topic, kind in topics.items():
             self._types[node.resolve_topic_name(topic)] = (
                 kind if isinstance(kind, str) else message_type_name(kind))
@@ -217,9 +217,9 @@ class BagRecorder:
         # One thread owns the writer from open to close: storage back ends
         # such as sqlite3 refuse to be used from another thread, and the
         # executor may run the callbacks on any.
-        self._queue = queue.SimpleQueue()
+        self._queue: 'queue.SimpleQueue[Optional[Tuple[str, Any]]]' = queue.SimpleQueue()
         self._opened = threading.Event()
-        self._error = None
+        self._error: Optional[Exception] = None
         self._closed = False
         self._thread = threading.Thread(target=self._write_loop, args=(path, storage),
                                         name='bag-recorder', daemon=True)

@@ -17,15 +17,15 @@ def plot(session: 'DemoSession', path: Union[str, pathlib.Path]) -> None:
     """Write the top (x-y) and side (x-z) views, truth vs triangulated, as a PNG."""
     from matplotlib.figure import Figure
 
-    truth, result, accepted_wrong = [], [], []
+    truths, results, wrongs = [], [], []
     for frame, r in zip(session.frames, session.results):
         good = r['valid_mask'] & ~frame.wrong_match
-        truth.append(frame.points_base_m[good])
-        result.append(r['points'][good])
-        accepted_wrong.append(r['points'][r['valid_mask'] & frame.wrong_match])
-    truth = np.concatenate(truth) if truth else np.empty((0, 3))
-    result = np.concatenate(result) if result else np.empty((0, 3))
-    accepted_wrong = np.concatenate(accepted_wrong) if accepted_wrong else np.empty((0, 3))
+        truths.append(frame.points_base_m[good])
+        results.append(r['points'][good])
+        wrongs.append(r['points'][r['valid_mask'] & frame.wrong_match])
+    truth = np.concatenate(truths) if truths else np.empty((0, 3))
+    result = np.concatenate(results) if results else np.empty((0, 3))
+    accepted_wrong = np.concatenate(wrongs) if wrongs else np.empty((0, 3))
     scene = session.scene
     centres = np.stack([camera.position_m for camera in scene.cameras])
 

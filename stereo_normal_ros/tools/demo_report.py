@@ -11,18 +11,21 @@ session (:mod:`stereo_normal_ros.tools.demo_session`) and its tracks
 """
 
 import math
-from typing import Sequence, TYPE_CHECKING
+from typing import Sequence, TYPE_CHECKING, Union
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 if TYPE_CHECKING:
     from sensor_msgs.msg import PointCloud2
 
-__all__ = ['DemoError', 'POINT_FIELDS', 'median', 'pair_text', 'percentile', 'read_points']
+__all__ = ['DemoError', 'POINT_FIELDS', 'Values', 'median', 'pair_text', 'percentile',
+           'read_points']
 
 #: The fields of the node's ``points`` cloud the demo reads.
 POINT_FIELDS = ('x', 'y', 'z', 'disparity', 'epipolar_error')
+
+#: Numbers the figures are made of: an array or a sequence of floats.
+Values = Union[np.ndarray, Sequence[float]]
 
 
 class DemoError(Exception):
@@ -57,16 +60,16 @@ def read_points(msg: 'PointCloud2', names: Sequence[str] = POINT_FIELDS) -> np.n
         raise DemoError(f'cannot read the points: {exc}') from None
 
 
-def median(values: ArrayLike) -> float:
+def median(values: Values) -> float:
     """Return the median of `values`, NaN if there are none."""
     return float(np.median(values)) if np.size(values) else math.nan
 
 
-def percentile(values: ArrayLike, q: float) -> float:
+def percentile(values: Values, q: float) -> float:
     """Return the `q`-th percentile of `values`, NaN if there are none."""
     return float(np.percentile(values, q)) if np.size(values) else math.nan
 
 
-def pair_text(pair: Sequence[float]) -> str:
+def pair_text(pair: Values) -> str:
     """Return a pixel pair (du, dv) as text, ``(+0.00, -0.00) px``."""
     return f'({pair[0]:+.2f}, {pair[1]:+.2f}) px'

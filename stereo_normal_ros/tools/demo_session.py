@@ -21,7 +21,7 @@ import pathlib
 import secrets
 import subprocess
 import time
-from typing import Callable, List, TYPE_CHECKING
+from typing import Any, Callable, Dict, List, Tuple, TYPE_CHECKING
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from stereo_normal_ros.tools.demo_report import read_points
 from stereo_normal_ros.tools.demo_tracks import TrackSteps
 from stereo_normal_ros.tools.ros_env import foreign_participant_ports, log_tail
 from stereo_normal_ros.tools.ros_env import shut_down_client
-from stereo_normal_ros.tools.scene import NODE_NAME, RoverScene
+from stereo_normal_ros.tools.scene import KeypointFrame, NODE_NAME, RoverScene
 
 if TYPE_CHECKING:
     from std_msgs.msg import Header
@@ -98,14 +98,19 @@ class DemoSession:
         self.deadline = deadline
         self.node_start_timeout_s = node_start_timeout_s
         self.rng = np.random.default_rng(args.seed + 1)
-        self.context = self.node = self.executor = self.recorder = None
-        self.frames = []
-        self.results = []
-        self.triangulation = None
-        self.correction = None
+        # rclpy's context, node and executor and the recorder, once opened.
+        self.context: Any = None
+        self.node: Any = None
+        self.executor: Any = None
+        self.recorder: Any = None
+        self.frames: List[KeypointFrame] = []
+        self.results: List[Dict[str, Any]] = []
+        # The figures of the triangulation and the correction, once measured.
+        self.triangulation: Any = None
+        self.correction: Any = None
         self.tracks = TrackSteps(self)
         self.diagnostics_count = 0
-        self.diagnostics_status = None
+        self.diagnostics_status: Any = None
 
     def summary_text(self) -> str:
         """Return the one-line summary of a completed run."""
@@ -141,11 +146,11 @@ class DemoSession:
         self.pairs_pub = self.node.create_publisher(PointCloud2, '/keypoint_pairs', reliable)
         self.marks_pub = self.node.create_publisher(
             PointCloud2, '/reference_observations', reliable)
-        self.points = {}
+        self.points: Dict[Tuple[int, int], PointCloud2] = {}
         self.points_sub = self.node.create_subscription(
             PointCloud2, '/points', self._on_points, QoSProfile(
                 depth=100, reliability=ReliabilityPolicy.RELIABLE))
-        self.diagnostics = {}
+        self.diagnostics: Dict[str, str] = {}
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                       reliable)
         self.correct_service = f'/{self.node_name}/correct_principal_points'

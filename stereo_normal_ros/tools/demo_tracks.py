@@ -14,7 +14,7 @@ spinning).
 """
 
 import argparse
-from typing import Any, Callable, Dict, List, Mapping, Optional, Protocol, Sequence
+from typing import Any, Callable, Dict, List, Mapping, Protocol, Sequence, Tuple
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -23,11 +23,10 @@ from stereo_normal_ros.tools.demo_report import DemoError, median, pair_text, pe
 from stereo_normal_ros.tools.demo_report import read_points
 
 if TYPE_CHECKING:
-    from diagnostic_msgs.msg import DiagnosticStatus
     from rclpy.node import Node
     from rclpy.qos import QoSProfile
     from std_msgs.msg import Header
-    from stereo_normal_ros.tools.scene import KeypointFrame, RoverScene
+    from stereo_normal_ros.tools.scene import KeypointFrame, RoverScene, TrackFrame
 
 __all__ = ['TrackSession', 'TrackSteps']
 
@@ -45,7 +44,7 @@ class TrackSession(Protocol):
     node: 'Node'
     scene: 'RoverScene'
     diagnostics: Dict[str, str]
-    diagnostics_status: Optional['DiagnosticStatus']
+    diagnostics_status: Any
     diagnostics_count: int
 
     def header(self) -> 'Header':
@@ -70,11 +69,12 @@ class TrackSteps:
     def __init__(self, session: TrackSession) -> None:
         self.session = session
         self.rng = np.random.default_rng(session.args.seed + 2)
-        self.outputs = {}
-        self.frames = []
-        self.first_pass = []
-        self.drift = None
-        self.comparison = None
+        self.outputs: Dict[Tuple[int, int], Any] = {}
+        self.frames: List[TrackFrame] = []
+        self.first_pass: List[np.ndarray] = []
+        # What the drift monitor found and three views vs the pair, once measured.
+        self.drift: Any = None
+        self.comparison: Any = None
 
     def create(self, reliable: 'QoSProfile') -> Dict[str, type]:
         """Create the publisher and subscription; return the topics to record."""
