@@ -14,8 +14,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
-from stereo_normal_ros.ros.conversions import make_point_cloud
 from stereo_normal_ros.ros.node import NODE_NAME, TriangulationNode
+from stereo_normal_ros.ros.pointcloud import make_point_cloud
 import yaml
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'stereo_normal.yaml'

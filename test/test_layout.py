@@ -85,7 +85,7 @@ def test_the_ros_adapter_imports_no_tool():
     ('rclpy.node', 'the maths imports no ROS'),
     ('sensor_msgs.msg', 'the maths imports no ROS'),
     ('rcl_interfaces.msg', 'the maths imports no ROS'),
-    ('stereo_normal_ros.ros.conversions', 'the maths imports nothing outside core'),
+    ('stereo_normal_ros.ros.pointcloud', 'the maths imports nothing outside core'),
     ('stereo_normal_ros.tools.scene', 'the maths imports nothing outside core'),
     ('numpy', ''),
     ('stereo_normal_ros.core.geometry', ''),

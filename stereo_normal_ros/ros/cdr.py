@@ -13,7 +13,7 @@ created with ``raw=True`` hands over the serialized bytes instead, and
 for PointCloud2 directly:
 
 - :func:`read_cloud` returns a :class:`CloudView` with the attributes of a
-  PointCloud2 that the readers in :mod:`.conversions` use, whose ``data`` is
+  PointCloud2 that the readers in :mod:`.pointcloud` use, whose ``data`` is
   a zero-copy view of the received bytes. Anything but a well-formed
   little-endian CDR payload (another encapsulation, a truncated or
   inconsistent buffer) goes through rclpy's own deserialiser, so the result

@@ -242,7 +242,7 @@ def build_pair(config, left_model, right_model):
     ----------
     config : NodeConfig
         The validated node config.
-    left_model, right_model : stereo_normal_ros.ros.conversions.CameraModel
+    left_model, right_model : stereo_normal_ros.ros.camera_model.CameraModel
         Camera info of the pair's first and second camera.
 
     Returns

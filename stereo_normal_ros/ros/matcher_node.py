@@ -33,13 +33,13 @@ from std_msgs.msg import Header
 
 from stereo_normal_ros.core.matching import (
     DETECTORS, match_features, MatcherConfig, StereoMatcher)
-from stereo_normal_ros.ros.conversions import (
-    camera_model_from_info, KEYPOINT_PAIR_FIELDS, make_point_cloud)
+from stereo_normal_ros.ros.camera_model import camera_model_from_info
 from stereo_normal_ros.ros.image_conversions import image_to_gray, ImageFormatError
 from stereo_normal_ros.ros.matcher_config import (
     matcher_config_from_parameters, MATCHER_SETTINGS)
 from stereo_normal_ros.ros.parameters import (
     declare_parameters, descriptor as _descriptor, parameter_value, parameter_values)
+from stereo_normal_ros.ros.pointcloud import KEYPOINT_PAIR_FIELDS, make_point_cloud
 from stereo_normal_ros.ros.runtime import run_node
 from stereo_normal_ros.ros.synchronizer import ExactTimeSynchronizer
 

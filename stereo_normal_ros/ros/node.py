@@ -41,14 +41,14 @@ from std_srvs.srv import Trigger
 
 from stereo_normal_ros.core.kernels import (
     NUMBA_UNAVAILABLE, pair_array, SignedPairKernel, triangulate_records, warm_up)
+from stereo_normal_ros.ros.camera_model import camera_model_from_info, rectify_points
 from stereo_normal_ros.ros.cdr import CloudReader, CloudRecordWriter
 from stereo_normal_ros.ros.config import (
     build_pair, config_from_parameters, principal_point)
-from stereo_normal_ros.ros.conversions import (
-    camera_model_from_info, CloudFormatError, read_keypoint_block,
-    read_reference_observations, rectify_points)
 from stereo_normal_ros.ros.parameters import (
     coerced, declare_parameters, descriptor as _descriptor, parameter_value, parameter_values)
+from stereo_normal_ros.ros.pointcloud import (
+    CloudFormatError, read_keypoint_block, read_reference_observations)
 from stereo_normal_ros.ros.runtime import run_node
 from stereo_normal_ros.ros.tracks import (
     add_pair_covariance, COVARIANCE_FIELDS, track_config_from_parameters, TrackHandler)

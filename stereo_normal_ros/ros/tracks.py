@@ -28,9 +28,10 @@ from stereo_normal_ros.core.nview import (
     COVARIANCE_COMPONENTS, NormalRig, pair_covariance, track_covariance)
 from stereo_normal_ros.core.nview_kernels import (
     INVALID_REASONS, NUMBA_UNAVAILABLE, TrackKernel, triangulate_track_records, warm_up)
+from stereo_normal_ros.ros.camera_model import rectify_points
 from stereo_normal_ros.ros.config import principal_point
-from stereo_normal_ros.ros.conversions import (
-    CloudFormatError, PointCloudWriter, read_reference_observations, rectify_points)
+from stereo_normal_ros.ros.pointcloud import (
+    CloudFormatError, PointCloudWriter, read_reference_observations)
 
 __all__ = [
     'CORRECTION_SOURCES',
@@ -191,7 +192,7 @@ def read_tracks(msg, camera_names):
     msg : sensor_msgs.msg.PointCloud2
         Fields ``u_<camera>, v_<camera>`` (FLOAT32 or FLOAT64) for two or
         more of the rig's cameras, pixels, NaN where unseen; read as
-        :func:`~stereo_normal_ros.ros.conversions.read_reference_observations`.
+        :func:`~stereo_normal_ros.ros.pointcloud.read_reference_observations`.
     camera_names : sequence of str
         The rig's cameras, in the order of the result's second axis.
 

@@ -94,7 +94,7 @@ _PROFILE_FUNCTIONS = {
     # not see calls into pybind11 functions.
     'take': (('executors.py', '_take_subscription'),),
     # The node reads the serialized cloud, then its four fields.
-    'read': (('cdr.py', 'read'), ('conversions.py', 'read_keypoint_block')),
+    'read': (('cdr.py', 'read'), ('pointcloud.py', 'read_keypoint_block')),
     # The kernel triangulates and validates in one pass: one stage.
     'triangulate': (('kernels.py', 'triangulate_records'),),
     'build': (('cdr.py', 'serialized'),),

@@ -222,7 +222,7 @@ _POINT_FIELDS = ('x', 'y', 'z', 'disparity', 'epipolar_error')
 
 def read_points(msg, names=_POINT_FIELDS):
     """Return the float64 columns ``names`` (x, y, z, disparity, epipolar_error) of a cloud."""
-    from stereo_normal_ros.ros.conversions import CloudFormatError, read_float_fields
+    from stereo_normal_ros.ros.pointcloud import CloudFormatError, read_float_fields
     try:
         return read_float_fields(msg, names)
     except CloudFormatError as exc:

@@ -240,7 +240,7 @@ class Pipeline:
 
 def read_fields(msg, names):
     """Return the named fields of a cloud as (N, k) float64; PipelineError if unreadable."""
-    from stereo_normal_ros.ros.conversions import CloudFormatError, read_float_fields
+    from stereo_normal_ros.ros.pointcloud import CloudFormatError, read_float_fields
     try:
         return read_float_fields(msg, names)
     except CloudFormatError as exc:

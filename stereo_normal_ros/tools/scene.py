@@ -39,7 +39,7 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 from stereo_normal_ros.core.geometry import NormalStereoRig
-from stereo_normal_ros.ros.conversions import KEYPOINT_PAIR_FIELDS, make_point_cloud
+from stereo_normal_ros.ros.pointcloud import KEYPOINT_PAIR_FIELDS, make_point_cloud
 import yaml
 
 __all__ = [

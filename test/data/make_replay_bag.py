@@ -103,7 +103,7 @@ def build_records():
         str -> str, the generation parameters.
 
     """
-    from stereo_normal_ros.ros.conversions import make_point_cloud
+    from stereo_normal_ros.ros.pointcloud import make_point_cloud
     from stereo_normal_ros.tools.scene import (
         camera_info_message, DEFAULT_MARK_NOISE_PX, DEFAULT_PIXEL_NOISE_PX,
         DEFAULT_WRONG_MATCH_FRACTION,

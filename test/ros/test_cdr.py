@@ -16,14 +16,14 @@ from stereo_normal_ros.ros.cdr import CloudRecordWriter
 from stereo_normal_ros.ros.cdr import CloudView
 from stereo_normal_ros.ros.cdr import read_cloud
 from stereo_normal_ros.ros.cdr import Stamp
-from stereo_normal_ros.ros.conversions import CloudFormatError
-from stereo_normal_ros.ros.conversions import KEYPOINT_PAIR_FIELDS
-from stereo_normal_ros.ros.conversions import make_point_cloud
-from stereo_normal_ros.ros.conversions import PointCloudWriter
-from stereo_normal_ros.ros.conversions import read_keypoint_block
-from stereo_normal_ros.ros.conversions import read_keypoint_pairs
+from stereo_normal_ros.ros.pointcloud import CloudFormatError
+from stereo_normal_ros.ros.pointcloud import KEYPOINT_PAIR_FIELDS
+from stereo_normal_ros.ros.pointcloud import make_point_cloud
+from stereo_normal_ros.ros.pointcloud import PointCloudWriter
+from stereo_normal_ros.ros.pointcloud import read_keypoint_block
+from stereo_normal_ros.ros.pointcloud import read_keypoint_pairs
 
-from test_conversions import FORMAT_ERRORS
+from test_pointcloud import FORMAT_ERRORS
 
 POINT_FIELDS = ('x', 'y', 'z', 'disparity', 'epipolar_error')
 

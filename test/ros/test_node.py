@@ -12,8 +12,8 @@ from rclpy.parameter import Parameter
 from ros_harness import camera_info, Harness, keypoint_cloud, LEFT, pixels, RIGHT, scene, TOP
 from sensor_msgs.msg import PointCloud2, PointField
 
-from stereo_normal_ros.ros.conversions import read_keypoint_pairs
 from stereo_normal_ros.ros.node import NODE_NAME, POINT_FIELDS
+from stereo_normal_ros.ros.pointcloud import read_keypoint_pairs
 
 
 @pytest.fixture
@@ -147,7 +147,7 @@ def test_an_update_that_breaks_the_normal_condition_is_rejected(harness):
 
 
 def _observation_cloud(marks, offset_top):
-    from stereo_normal_ros.ros.conversions import make_point_cloud
+    from stereo_normal_ros.ros.pointcloud import make_point_cloud
     from std_msgs.msg import Header
     columns = np.hstack([pixels(marks, LEFT), pixels(marks, RIGHT),
                          pixels(marks, TOP) + offset_top])

@@ -95,7 +95,7 @@ def _keypoint_bytes(rng):
 def _observation_message(rng):
     from std_msgs.msg import Header
 
-    from stereo_normal_ros.ros.conversions import make_point_cloud
+    from stereo_normal_ros.ros.pointcloud import make_point_cloud
     marks = scene(int(rng.integers(0, 30)), rng)
     columns = np.hstack([pixels(marks, LEFT), pixels(marks, RIGHT), pixels(marks, TOP)])
     bad = rng.random(columns.shape) < 0.1

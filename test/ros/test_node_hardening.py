@@ -18,9 +18,10 @@ from rclpy.parameter import Parameter
 from ros_harness import (
     camera_info, CONFIG, Harness, keypoint_cloud, LEFT, pixels, RIGHT, scene, TOP)
 from std_msgs.msg import Header
+from stereo_normal_ros.ros.camera_model import camera_model_from_info
 from stereo_normal_ros.ros.config import build_pair, config_from_parameters
-from stereo_normal_ros.ros.conversions import camera_model_from_info, make_point_cloud
 from stereo_normal_ros.ros.node import NODE_NAME, screen_marks, SYNC_OBSERVATIONS_FILE_BYTES
+from stereo_normal_ros.ros.pointcloud import make_point_cloud
 from stereo_normal_ros.ros.runtime import route_warnings_to
 import yaml
 

@@ -22,7 +22,7 @@ from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
 from std_msgs.msg import Header
 
 from stereo_normal_ros.core.nview import NormalRig, triangulate_tracks
-from stereo_normal_ros.ros.conversions import make_point_cloud
+from stereo_normal_ros.ros.pointcloud import make_point_cloud
 from stereo_normal_ros.ros.tracks import COVARIANCE_FIELDS, TRACK_POINT_FIELDS
 
 CAMERAS = {'left': np.array([0.30, 0.06, 0.80]), 'right': np.array([0.30, -0.06, 0.80]),

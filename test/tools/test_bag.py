@@ -16,7 +16,7 @@ from rosbags.typesys import Stores
 from sensor_msgs.msg import CameraInfo
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
-from stereo_normal_ros.ros.conversions import make_point_cloud
+from stereo_normal_ros.ros.pointcloud import make_point_cloud
 from stereo_normal_ros.tools.bag import bag_topics
 from stereo_normal_ros.tools.bag import BagPlayer
 from stereo_normal_ros.tools.bag import BagRecord

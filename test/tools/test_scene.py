@@ -10,10 +10,10 @@ from std_msgs.msg import Header
 from stereo_normal_ros.core.geometry import NormalStereoRig
 from stereo_normal_ros.core.geometry import project
 from stereo_normal_ros.core.geometry import triangulate
-from stereo_normal_ros.ros.conversions import camera_model_from_info
-from stereo_normal_ros.ros.conversions import KEYPOINT_PAIR_FIELDS
-from stereo_normal_ros.ros.conversions import read_keypoint_pairs
-from stereo_normal_ros.ros.conversions import read_reference_observations
+from stereo_normal_ros.ros.camera_model import camera_model_from_info
+from stereo_normal_ros.ros.pointcloud import KEYPOINT_PAIR_FIELDS
+from stereo_normal_ros.ros.pointcloud import read_keypoint_pairs
+from stereo_normal_ros.ros.pointcloud import read_reference_observations
 from stereo_normal_ros.tools.scene import camera_info_message
 from stereo_normal_ros.tools.scene import keypoint_pairs_message
 from stereo_normal_ros.tools.scene import load_node_parameters
