@@ -11,7 +11,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import SpunNodes
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header
-from stereo_normal_ros.ros.image_conversions import array_to_image
+from stereo_normal_ros.ros.images import array_to_image
 from stereo_normal_ros.ros.matcher_node import MatcherNode
 from stereo_normal_ros.ros.node import TriangulationNode
 

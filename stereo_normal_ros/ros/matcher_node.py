@@ -34,7 +34,7 @@ from std_msgs.msg import Header
 from stereo_normal_ros.core.matching import (
     DETECTORS, match_features, MatcherConfig, StereoMatcher)
 from stereo_normal_ros.ros.camera_model import camera_model_from_info
-from stereo_normal_ros.ros.image_conversions import image_to_gray, ImageFormatError
+from stereo_normal_ros.ros.images import image_to_gray, ImageFormatError
 from stereo_normal_ros.ros.matcher_config import (
     matcher_config_from_parameters, MATCHER_SETTINGS)
 from stereo_normal_ros.ros.parameters import (

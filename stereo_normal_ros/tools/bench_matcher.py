@@ -95,7 +95,7 @@ def _max_disparity(width):
 def frame_rate(size_name, repeat):
     """Return one row per matcher variant: median ms per frame, fps, features, matches."""
     from stereo_normal_ros.core.matching import MatcherConfig, StereoMatcher
-    from stereo_normal_ros.ros.image_conversions import array_to_image, image_to_gray
+    from stereo_normal_ros.ros.images import array_to_image, image_to_gray
 
     left, right, _ = _images(_SIZES[size_name])
     messages = [array_to_image(image, 'rgb8') for image in (left, right)]
@@ -126,7 +126,7 @@ def frame_rate(size_name, repeat):
 
 def latency(size_name, frames, encoding='rgb8'):
     """Return the image-to-points latency row of one size through both nodes."""
-    from stereo_normal_ros.ros.image_conversions import array_to_image
+    from stereo_normal_ros.ros.images import array_to_image
     from stereo_normal_ros.tools.real_pipeline import camera_infos, Pipeline, write_parameters
     from stereo_normal_ros.tools.ros_env import configure_ros_environment
 

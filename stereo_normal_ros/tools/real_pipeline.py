@@ -203,7 +203,7 @@ class Pipeline:
         to the arrival of ``points``; `last_pairs_latency_s` keeps the time to
         the arrival of ``keypoint_pairs``.
         """
-        from stereo_normal_ros.ros.image_conversions import array_to_image
+        from stereo_normal_ros.ros.images import array_to_image
         key = divmod(int(stamp_ns), 10 ** 9)
         messages = {}
         for name, image in images.items():

@@ -10,7 +10,7 @@ from pipeline_harness import camera_info, header, Pipeline, rig_parameters
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from stereo_normal_ros.ros.image_conversions import array_to_image
+from stereo_normal_ros.ros.images import array_to_image
 from stereo_normal_ros.ros.matcher_node import NODE_NAME, PAIR_FIELDS
 from stereo_normal_ros.ros.pointcloud import read_float_fields, read_keypoint_pairs
 

@@ -5,7 +5,7 @@
 import cv2
 import numpy as np
 import pytest
-from stereo_normal_ros.ros.image_conversions import (
+from stereo_normal_ros.ros.images import (
     array_to_image, IMAGE_ENCODINGS, IMAGE_FORMAT_ERROR_REASONS, image_to_array,
     image_to_gray, ImageFormatError)
 
