@@ -102,9 +102,13 @@ def _max_disparity(width):
 def frame_rate(size_name, repeat):
     """Return one row per matcher variant: ms per frame, fps, features, matches, accuracy."""
     from stereo_normal_ros.core.matching import MatcherConfig, StereoMatcher
-    from stereo_normal_ros.ros.image_conversions import array_to_image, image_to_gray
+<<<<<<< HEAD
+    from stereo_normal_ros.ros.images import array_to_image, image_to_gray
     from stereo_normal_ros.tools.real_pair import load_motorcycle
     from stereo_normal_ros.tools.stereo_peers import judge
+=======
+    from stereo_normal_ros.ros.images import array_to_image, image_to_gray
+>>>>>>> conversions-split
 
     pair = load_motorcycle()
     left, right, _ = _images(_SIZES[size_name])
@@ -145,7 +149,7 @@ def peers(size_name, repeat):
     A frame is both rgb8 images to grey, the disparity and ``reprojectImageTo3D``,
     on one core; SGBM, several times slower, times at most ``_SGBM_FRAMES`` frames.
     """
-    from stereo_normal_ros.ros.image_conversions import array_to_image, image_to_gray
+    from stereo_normal_ros.ros.images import array_to_image, image_to_gray
     from stereo_normal_ros.tools.real_pair import load_motorcycle
     from stereo_normal_ros.tools.stereo_peers import (
         dense_matcher, dense_result, disparity_range, judge, PEERS, q_matrix, run_dense)
@@ -200,7 +204,7 @@ def ratios(result):
 
 def latency(size_name, frames, encoding='rgb8'):
     """Return the image-to-points latency row of one size through both nodes."""
-    from stereo_normal_ros.ros.image_conversions import array_to_image
+    from stereo_normal_ros.ros.images import array_to_image
     from stereo_normal_ros.tools.real_pipeline import camera_infos, Pipeline, write_parameters
     from stereo_normal_ros.tools.ros_env import configure_ros_environment
 

@@ -53,7 +53,7 @@ def read_points(msg: 'PointCloud2', names: Sequence[str] = POINT_FIELDS) -> np.n
         If the cloud lacks a field or is malformed.
 
     """
-    from stereo_normal_ros.ros.conversions import CloudFormatError, read_float_fields
+    from stereo_normal_ros.ros.pointcloud import CloudFormatError, read_float_fields
     try:
         return read_float_fields(msg, names)
     except CloudFormatError as exc:

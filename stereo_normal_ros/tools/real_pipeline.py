@@ -203,7 +203,7 @@ class Pipeline:
         to the arrival of ``points``; `last_pairs_latency_s` keeps the time to
         the arrival of ``keypoint_pairs``.
         """
-        from stereo_normal_ros.ros.image_conversions import array_to_image
+        from stereo_normal_ros.ros.images import array_to_image
         key = divmod(int(stamp_ns), 10 ** 9)
         messages = {}
         for name, image in images.items():
@@ -240,7 +240,7 @@ class Pipeline:
 
 def read_fields(msg, names):
     """Return the named fields of a cloud as (N, k) float64; PipelineError if unreadable."""
-    from stereo_normal_ros.ros.conversions import CloudFormatError, read_float_fields
+    from stereo_normal_ros.ros.pointcloud import CloudFormatError, read_float_fields
     try:
         return read_float_fields(msg, names)
     except CloudFormatError as exc:

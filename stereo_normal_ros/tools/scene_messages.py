@@ -15,7 +15,7 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import Header
-from stereo_normal_ros.ros.conversions import KEYPOINT_PAIR_FIELDS, make_point_cloud
+from stereo_normal_ros.ros.pointcloud import KEYPOINT_PAIR_FIELDS, make_point_cloud
 from stereo_normal_ros.tools.scene import KeypointFrame, ReferenceMarks, RoverScene, TrackFrame
 
 __all__ = [
