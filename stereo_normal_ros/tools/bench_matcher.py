@@ -102,13 +102,9 @@ def _max_disparity(width):
 def frame_rate(size_name, repeat):
     """Return one row per matcher variant: ms per frame, fps, features, matches, accuracy."""
     from stereo_normal_ros.core.matching import MatcherConfig, StereoMatcher
-<<<<<<< HEAD
     from stereo_normal_ros.ros.images import array_to_image, image_to_gray
     from stereo_normal_ros.tools.real_pair import load_motorcycle
     from stereo_normal_ros.tools.stereo_peers import judge
-=======
-    from stereo_normal_ros.ros.images import array_to_image, image_to_gray
->>>>>>> conversions-split
 
     pair = load_motorcycle()
     left, right, _ = _images(_SIZES[size_name])

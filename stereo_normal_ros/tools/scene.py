@@ -39,10 +39,6 @@ from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 from numpy.typing import ArrayLike
 from stereo_normal_ros.core.geometry import NormalStereoRig
-<<<<<<< HEAD
-=======
-from stereo_normal_ros.ros.pointcloud import KEYPOINT_PAIR_FIELDS, make_point_cloud
->>>>>>> conversions-split
 import yaml
 
 __all__ = [
