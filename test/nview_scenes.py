@@ -3,7 +3,7 @@
 """Random normal rigs, points and tracks for the n-view and drift tests."""
 
 import numpy as np
-from stereo_normal_ros.core.correction import gauge_basis
+from stereo_normal_ros.core.gauge import gauge_basis
 from stereo_normal_ros.core.nview import NormalRig, project_tracks
 
 

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereo_normal_ros.core.correction import gauge_basis, MODELS
+from stereo_normal_ros.core.concurrency import MODELS
+from stereo_normal_ros.core.gauge import gauge_basis, remove_gauge
 
 # Default geometry per model: plane unit, offset unit, ring radius of the
 # camera layout, camera height above the plane, focal length (offset unit),
@@ -107,7 +108,7 @@ class SimulatedRig:
         """Return the true corrections projected orthogonally to the gauge, (n, 2)."""
         gauge = self.true_gauge()
         flat = self.true_corrections.ravel()
-        return (flat - gauge.T @ (gauge @ flat)).reshape(-1, 2)
+        return remove_gauge(gauge, flat).reshape(-1, 2)
 
 
 def _build(model, names, centres, focal_length, marks, corrections, noise, rng, units,

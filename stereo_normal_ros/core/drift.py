@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from stereo_normal_ros.core.correction import gauge_basis, pair_reference_map
+from stereo_normal_ros.core.gauge import gauge_basis, GAUGE_DIMENSION, pair_reference_map
 from stereo_normal_ros.core.nview import design_matrix, track_residuals
 
 __all__ = ['DriftEstimate', 'estimate_drift']
@@ -225,11 +225,11 @@ def estimate_drift(rig, tracks, *, principal_points=None, reference_pair=None,
         values, vectors = np.linalg.eigh(normal)
         keep = values > _RANK_RTOL * values[-1]
         null = index.size - int(np.count_nonzero(keep))
-        if null > 3:
+        if null > GAUGE_DIMENSION:
             raise ValueError(
-                f'the tracks leave {null - 3} direction(s) beyond the common shift and scale '
-                'undetermined: cameras need tracks that they see together with two others '
-                'spread over the layout')
+                f'the tracks leave {null - GAUGE_DIMENSION} direction(s) beyond the common '
+                'shift and scale undetermined: cameras need tracks that they see together '
+                'with two others spread over the layout')
         full = np.zeros((2 * n, 2 * n))
         full[np.ix_(index, index)] = (vectors[:, keep] / values[keep]) @ vectors[:, keep].T
         return full

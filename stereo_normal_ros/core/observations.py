@@ -62,7 +62,7 @@ import stat
 
 import numpy as np
 from stereo_normal_ros.core.bounded_yaml import load_yaml, short_repr, YAML_PARSER
-from stereo_normal_ros.core.correction import MODELS
+from stereo_normal_ros.core.concurrency import MODELS
 
 __all__ = ['MAX_ABS_VALUE', 'MAX_CAMERAS', 'MAX_DEPTH', 'MAX_FILE_BYTES', 'MAX_MARKS',
            'MAX_NODES', 'MAX_NUMBER_CHARS', 'ObservationSet', 'YAML_PARSER',

@@ -14,12 +14,10 @@ import types
 
 import numpy as np
 
-# In the core (the drift monitor shares it); re-exported for the node.
-from stereo_normal_ros.core.correction import pair_referenced_corrections
 from stereo_normal_ros.core.geometry import NormalStereoRig
 
 __all__ = ['NodeConfig', 'PairGeometry', 'build_pair', 'config_from_parameters',
-           'pair_referenced_corrections', 'principal_point', 'rig_cameras']
+           'principal_point', 'rig_cameras']
 
 
 def _frozen_vector(value, size, name):

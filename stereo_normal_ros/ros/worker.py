@@ -121,7 +121,7 @@ def correction_job(offsets, centres, anchors, iterations, camera_names, pair, re
 
     """
     from stereo_normal_ros.core.correction import correct_principal_points
-    from stereo_normal_ros.ros.config import pair_referenced_corrections
+    from stereo_normal_ros.core.gauge import pair_referenced_corrections
     names = list(camera_names)
     result = correct_principal_points(
         offsets, centres, anchors=anchors, model='digital', iterations=iterations,

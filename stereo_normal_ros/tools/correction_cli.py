@@ -16,7 +16,8 @@ import sys
 import textwrap
 
 import numpy as np
-from stereo_normal_ros.core.correction import correct_principal_points, MODELS
+from stereo_normal_ros.core.concurrency import MODELS
+from stereo_normal_ros.core.correction import correct_principal_points
 from stereo_normal_ros.core.correction_sim import simulate_rig, source_like_rig
 from stereo_normal_ros.core.observations import (
     parse_observations, read_observations)

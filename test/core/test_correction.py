@@ -2,24 +2,19 @@
 # SPDX-License-Identifier: Apache-2.0
 """Tests of the principal-point correction core and its simulator."""
 
-import itertools
 import json
-import math
 
 import numpy as np
 import pytest
-from stereo_normal_ros.core.correction import (
-    concurrency_system, correct_principal_points, fit_similarity, gauge_basis, GAUGE_NAMES)
+from stereo_normal_ros.core.concurrency import concurrency_system
+from stereo_normal_ros.core.correction import correct_principal_points
 from stereo_normal_ros.core.correction_sim import (
     simulate_rig, SOURCE_LIKE_CORRECTIONS_MM, source_like_rig)
+from stereo_normal_ros.core.gauge import gauge_basis
 
 MODELS = ('plate', 'digital')
 SPREAD = {'plate': 800.0, 'digital': 1.0}
 SIZE = {'plate': 0.05, 'digital': 2.0}
-
-
-def _anchors(rig):
-    return rig.principal_points if rig.model == 'plate' else rig.anchors
 
 
 def _paper_rows(rig, corrections):
@@ -34,82 +29,6 @@ def _paper_rows(rig, corrections):
         ax, ay = rig.anchors[:, 0], rig.anchors[:, 1]
         third = ax * (y - beta) - ay * (x - alpha)
     return np.stack([y - beta, x - alpha, third], axis=-1)
-
-
-@pytest.mark.parametrize('model', MODELS)
-def test_determinant_is_the_exact_3x3_determinant(model):
-    rig = simulate_rig(4, 6, model=model, seed=11)
-    rng = np.random.default_rng(1)
-    corrections = rng.uniform(-1, 1, (4, 2)) * SIZE[model]
-    system = concurrency_system(rig.observations, _anchors(rig), corrections, model=model)
-    rows = _paper_rows(rig, corrections)
-    expected = [np.linalg.det(rows[m, list(system.triples[t])])
-                for m, t in zip(system.mark_index, system.triple_index)]
-    assert system.residuals.shape == (6 * 4,)
-    np.testing.assert_allclose(system.residuals, expected, rtol=1e-9,
-                               atol=1e-12 * np.abs(expected).max())
-
-
-@pytest.mark.parametrize('model', MODELS)
-def test_jacobian_matches_central_finite_differences(model):
-    rig = simulate_rig(5, 8, model=model, seed=3, depth_spread=SPREAD[model], visibility=0.8)
-    rng = np.random.default_rng(2)
-    corrections = rng.uniform(-1, 1, (5, 2)) * SIZE[model]
-    system = concurrency_system(rig.observations, _anchors(rig), corrections, model=model)
-    step = 1e-4 * SIZE[model]
-    numeric = np.empty_like(system.jacobian)
-    for k in range(10):
-        delta = np.zeros(10)
-        delta[k] = step
-        plus = concurrency_system(rig.observations, _anchors(rig),
-                                  corrections + delta.reshape(5, 2), model=model)
-        minus = concurrency_system(rig.observations, _anchors(rig),
-                                   corrections - delta.reshape(5, 2), model=model)
-        numeric[:, k] = (plus.residuals - minus.residuals) / (2 * step)
-    assert system.jacobian.shape == (system.residuals.size, 10)
-    np.testing.assert_allclose(system.jacobian, numeric, rtol=0,
-                               atol=1e-7 * np.abs(numeric).max())
-
-
-@pytest.mark.parametrize('model', MODELS)
-@pytest.mark.parametrize('n', [3, 4, 6])
-def test_gauge_is_exactly_the_null_space_at_the_truth(model, n):
-    rig = simulate_rig(n, 15, model=model, noise=0.0, seed=n, depth_spread=SPREAD[model])
-    system = concurrency_system(rig.observations, _anchors(rig), rig.true_corrections,
-                                model=model)
-    assert np.abs(system.residuals).max() < 1e-9 * np.abs(
-        concurrency_system(rig.observations, _anchors(rig), model=model).residuals).max()
-    _, s, vt = np.linalg.svd(system.jacobian)
-    assert np.all(s[-3:] < 1e-12 * s[0])            # three null directions ...
-    assert s[-4] > 1e-2 * s[0]                       # ... and no more
-    gauge = rig.true_gauge()
-    np.testing.assert_allclose(gauge @ gauge.T, np.eye(3), atol=1e-14)
-    null = vt[-3:]
-    # The same subspace: equal orthogonal projectors.
-    np.testing.assert_allclose(null.T @ null, gauge.T @ gauge, atol=1e-9)
-
-
-@pytest.mark.parametrize('model', MODELS)
-def test_finite_moves_along_the_gauge_keep_the_lines_concurrent(model):
-    rig = simulate_rig(4, 10, model=model, noise=0.0, seed=5)
-    anchors = _anchors(rig)
-    layout = anchors + rig.true_corrections if model == 'plate' else anchors
-    shift = np.array([0.3, -0.2]) * SIZE[model]
-    scaling = 1e-3 * (layout - layout.mean(axis=0))
-    moved = rig.true_corrections + shift + scaling
-    scale = np.abs(concurrency_system(rig.observations, anchors, model=model).residuals).max()
-    residuals = concurrency_system(rig.observations, anchors, moved, model=model).residuals
-    assert np.abs(residuals).max() < 1e-9 * scale
-
-
-def test_gauge_basis_rows_are_named_shifts_and_scale():
-    anchors = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]])
-    gauge = gauge_basis(anchors, model='digital')
-    assert GAUGE_NAMES == ('shift_x', 'shift_y', 'scale')
-    np.testing.assert_allclose(gauge[0], np.array([1, 0, 1, 0, 1, 0]) / math.sqrt(3))
-    np.testing.assert_allclose(gauge[1], np.array([0, 1, 0, 1, 0, 1]) / math.sqrt(3))
-    centred = (anchors - anchors.mean(axis=0)).ravel()
-    np.testing.assert_allclose(gauge[2], centred / np.linalg.norm(centred))
 
 
 def _paper_coefficients(rig, triple):
@@ -235,26 +154,6 @@ def test_source_like_rig_reduces_delta_r_at_least_twofold():
     assert verification.similarity_after.rotation_rad == pytest.approx(-0.02, abs=1e-3)
     assert verification.similarity_after.scale == pytest.approx(1.0, abs=1e-3)
     assert np.abs(result.corrections - rig.observable_truth()).max() < 5 * rig.noise
-
-
-def test_fit_similarity_recovers_a_known_similarity_and_the_source_formulas():
-    rng = np.random.default_rng(7)
-    reference = rng.uniform(-100, 100, (9, 2))
-    angle, scale, shift = 0.3, 1.7, np.array([5.0, -3.0])
-    c, s = math.cos(angle), math.sin(angle)
-    positions = scale * reference @ np.array([[c, -s], [s, c]]).T + shift
-    similarity = fit_similarity(reference, positions)
-    assert similarity.rotation_rad == pytest.approx(angle)
-    assert similarity.scale == pytest.approx(scale)
-    np.testing.assert_allclose(similarity.apply(reference), positions, atol=1e-10)
-    # The source's s is the scale times cos(phi); tan(phi) as printed.
-    o = reference - reference.mean(axis=0)
-    f = positions - positions.mean(axis=0)
-    dot = np.sum(f[:, 0] * o[:, 0] + f[:, 1] * o[:, 1])
-    source_s = dot / np.sum(o ** 2)
-    source_tan = np.sum(f[:, 1] * o[:, 0] - f[:, 0] * o[:, 1]) / dot
-    assert source_s == pytest.approx(scale * c)
-    assert source_tan == pytest.approx(math.tan(angle))
 
 
 def test_to_dict_is_json_ready_with_the_required_keys():
@@ -406,15 +305,3 @@ def test_bad_arguments_are_rejected(change, message):
     inputs.update(change)
     with pytest.raises(ValueError, match=message):
         correct_principal_points(**inputs)
-
-
-def test_coincident_layout_is_rejected():
-    with pytest.raises(ValueError, match='all anchors coincide'):
-        gauge_basis(np.ones((3, 2)), model='digital')
-
-
-def test_all_triples_are_used():
-    rig = simulate_rig(6, 3, model='plate', seed=0)
-    system = concurrency_system(rig.observations, rig.principal_points, model='plate')
-    assert [tuple(t) for t in system.triples] == list(itertools.combinations(range(6), 3))
-    assert system.residuals.size == 20 * 3

@@ -8,9 +8,9 @@ import numpy as np
 from nview_scenes import drift_scene, gauge_free, random_rig
 import pytest
 
-from stereo_normal_ros.core.correction import correct_principal_points, gauge_basis
-from stereo_normal_ros.core.correction import pair_reference_map
+from stereo_normal_ros.core.correction import correct_principal_points
 from stereo_normal_ros.core.drift import estimate_drift
+from stereo_normal_ros.core.gauge import gauge_basis, pair_reference_map
 from stereo_normal_ros.core.nview import NormalRig, project_tracks, track_residuals
 
 
