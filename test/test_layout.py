@@ -100,8 +100,8 @@ def test_the_ros_rule_tells_a_forbidden_import():
 
 
 def test_importing_the_core_and_the_config_loads_no_ros():
-    modules = sorted(f'stereo_normal_ros.core.{p.stem}' for p in (PACKAGE / 'core').glob('*.py')
-                     if p.stem != '__init__')
+    modules = sorted('.'.join(p.relative_to(PACKAGE.parent).with_suffix('').parts)
+                     for p in (PACKAGE / 'core').rglob('*.py') if p.stem != '__init__')
     code = ('import sys, stereo_normal_ros, stereo_normal_ros.ros.config, '
             + ', '.join(modules) + '; '
             "print(sorted({m.split('.')[0] for m in sys.modules if m.split('.')[0] in "

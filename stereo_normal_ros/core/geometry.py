@@ -36,17 +36,22 @@ rclpy or a message package.
 from dataclasses import dataclass
 import functools
 import threading
+from typing import Optional, Tuple
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     'NormalStereoRig',
     'StereoTriangulation',
+    'adjacent_columns',
+    'pair_principal_points',
     'project',
     'solution18',
     'triangulate',
     'triangulate_photogrammetric',
+    'unit_vector3',
 ]
 
 # Points are processed in blocks of this many, so that every temporary of
@@ -70,8 +75,28 @@ def _vector3(value, name):
     return array
 
 
-def _unit3(value, name):
-    """Return ``value`` normalised to unit length, or raise if it is zero."""
+def unit_vector3(value: ArrayLike, name: str) -> np.ndarray:
+    """
+    Return ``value`` normalised to unit length.
+
+    Parameters
+    ----------
+    value : array_like, shape (3,)
+        A finite, non-zero 3-vector.
+    name : str
+        What the vector is, for the error message.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        The unit vector, float64.
+
+    Raises
+    ------
+    ValueError
+        If ``value`` is not a finite 3-vector, or is zero.
+
+    """
     array = _vector3(value, name)
     norm = float(np.linalg.norm(array))
     if not norm > 0.0:
@@ -180,8 +205,8 @@ class NormalStereoRig:
             raise ValueError(f'tolerance must be in [0, 1), got {tolerance}')
         k1 = _vector3(center_1, 'center_1')
         k2 = _vector3(center_2, 'center_2')
-        zeta0 = _unit3(optical_axis, 'optical_axis')
-        i_raw = _unit3(image_x_axis, 'image_x_axis')
+        zeta0 = unit_vector3(optical_axis, 'optical_axis')
+        i_raw = unit_vector3(image_x_axis, 'image_x_axis')
         d = float(focal_length)
         if not (np.isfinite(d) and d > 0.0):
             raise ValueError(f'focal_length must be finite and > 0, got {focal_length!r}')
@@ -267,8 +292,27 @@ def _check_pair(uv_1, uv_2):
     return uv_1, uv_2
 
 
-def _principal_points(principal_point_1, principal_point_2):
-    """Validate the two principal points: finite 2-vectors."""
+def pair_principal_points(principal_point_1: ArrayLike,
+                          principal_point_2: ArrayLike) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return the principal points of a pair's two cameras, validated.
+
+    Parameters
+    ----------
+    principal_point_1, principal_point_2 : array_like, shape (2,)
+        Principal points of camera 1 and camera 2, px.
+
+    Returns
+    -------
+    tuple of 2 numpy.ndarray, shape (2,)
+        The two points, float64.
+
+    Raises
+    ------
+    ValueError
+        If a point is not a finite 2-vector.
+
+    """
     out = []
     for value, name in ((principal_point_1, 'principal_point_1'),
                         (principal_point_2, 'principal_point_2')):
@@ -340,7 +384,7 @@ def _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed, prin
     # A node calls this per message with the same rig: build the maps once.
     stage_1, stage_2 = _cached_kernel_matrices(
         rig, *(tuple(float(v) for v in centre) for centre in principal_points))
-    pairs = _adjacent_columns(uv_1, uv_2)
+    pairs = adjacent_columns(uv_1, uv_2)
     n = uv_1.shape[0]
     block = _BLOCK_POINTS
     x, g, h, r, square = _scratch_buffers()
@@ -399,13 +443,25 @@ def _scratch_buffers():
     return buffers
 
 
-def _adjacent_columns(uv_1, uv_2):
+def adjacent_columns(uv_1: np.ndarray, uv_2: np.ndarray) -> Optional[np.ndarray]:
     """
     Return an (N, 4) view ``[uv_1, uv_2]`` if both are columns of one array.
 
     Matched pairs usually arrive as four adjacent fields of one buffer (a
     PointCloud2, an (N, 4) array); reading them as one block halves the
-    cost of the conversion to float64. Returns None otherwise.
+    cost of the conversion to float64.
+
+    Parameters
+    ----------
+    uv_1, uv_2 : numpy.ndarray, shape (N, 2)
+        Pixels of camera 1 and camera 2.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 4), or None
+        A read-only view of the four columns, or None when ``uv_1`` and
+        ``uv_2`` are not adjacent columns of one buffer.
+
     """
     if uv_1.dtype != uv_2.dtype or uv_1.strides != uv_2.strides or uv_1.shape[0] < 2:
         return None
@@ -458,7 +514,7 @@ def solution18(rig, uv_1, uv_2, *, principal_point_1=_ZERO2, principal_point_2=_
 
     """
     uv_1, uv_2 = _check_pair(uv_1, uv_2)
-    centres = _principal_points(principal_point_1, principal_point_2)
+    centres = pair_principal_points(principal_point_1, principal_point_2)
     points = _output(out, uv_1.shape[0], dtype, 'out', 3)
     _run_blocks(rig, uv_1, uv_2, points, None, None, False, centres)
     return points
@@ -500,7 +556,7 @@ def triangulate(rig, uv_1, uv_2, *, signed=True, principal_point_1=_ZERO2,
 
     """
     uv_1, uv_2 = _check_pair(uv_1, uv_2)
-    centres = _principal_points(principal_point_1, principal_point_2)
+    centres = pair_principal_points(principal_point_1, principal_point_2)
     n = uv_1.shape[0]
     points = _output(out, n, dtype, 'out', 3)
     disparity = _output(disparity_out, n, np.float64, 'disparity_out', 0)

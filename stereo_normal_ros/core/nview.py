@@ -40,11 +40,13 @@ from dataclasses import dataclass
 import functools
 import math
 import threading
+from typing import Optional
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from stereo_normal_ros.core.geometry import (
-    _unit3, DEFAULT_ORTHOGONALITY_TOLERANCE, NormalStereoRig)
+    DEFAULT_ORTHOGONALITY_TOLERANCE, NormalStereoRig, unit_vector3)
 
 __all__ = [
     'COVARIANCE_COMPONENTS',
@@ -53,6 +55,7 @@ __all__ = [
     'pair_covariance',
     'design_matrix',
     'project_tracks',
+    'rig_principal_points',
     'track_covariance',
     'track_residuals',
     'triangulate_tracks',
@@ -166,8 +169,8 @@ class NormalRig:
                 isinstance(name, str) and name for name in names):
             raise ValueError(f'camera_names must be {n} distinct non-empty strings, got '
                              f'{list(names)}')
-        zeta = _unit3(optical_axis, 'optical_axis')
-        i_raw = _unit3(image_x_axis, 'image_x_axis')
+        zeta = unit_vector3(optical_axis, 'optical_axis')
+        i_raw = unit_vector3(image_x_axis, 'image_x_axis')
         d = float(focal_length)
         if not (math.isfinite(d) and d > 0.0):
             raise ValueError(f'focal_length must be finite and > 0, got {focal_length!r}')
@@ -294,7 +297,28 @@ def _tracks_array(rig, tracks, name='tracks'):
     return array
 
 
-def _principal_points(rig, principal_points):
+def rig_principal_points(rig: NormalRig, principal_points: Optional[ArrayLike]) -> np.ndarray:
+    """
+    Return the principal points of a rig's cameras, validated.
+
+    Parameters
+    ----------
+    rig : NormalRig
+        The rig (for its camera count n).
+    principal_points : array_like, shape (n, 2), or None
+        Principal point of each camera, px; None for zeros.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, 2)
+        float64 (the input itself where it already is such an array).
+
+    Raises
+    ------
+    ValueError
+        If the points are not a finite (n, 2) array.
+
+    """
     n = rig.camera_count
     if principal_points is None:
         return np.zeros((n, 2))
@@ -491,7 +515,7 @@ def triangulate_tracks(rig, tracks, *, principal_points=None, pixel_noise_px=Non
 
     """
     tracks = _tracks_array(rig, tracks)
-    pp = _principal_points(rig, principal_points)
+    pp = rig_principal_points(rig, principal_points)
     count, n = tracks.shape[0], rig.camera_count
     points = _output(out, (count, 3), dtype, 'out')
     views = _output(views_out, (count,), np.int32, 'views_out')
@@ -601,7 +625,7 @@ def track_covariance(rig, points, seen, pixel_noise_px, *, out=None):
     Return the first-order covariance of track points from where they are.
 
     The covariance of :func:`triangulate_tracks` for points computed
-    elsewhere (e.g. by :mod:`stereo_normal_ros.core.nview_kernels`): it
+    elsewhere (e.g. by :mod:`stereo_normal_ros.core.kernels.tracks`): it
     depends only on the point and on which cameras saw it, since
     ``1 / a = ζ · (P - K̄) / d``.
 
@@ -687,7 +711,7 @@ def project_tracks(rig, points, *, principal_points=None):
         raise ValueError(f'point {t} {points[t].tolist()} is not in front of camera '
                          f'{rig.camera_names[k]!r}')
     image = rig.focal_length * (relative @ rig.image_from_base.T) / depth[..., None]
-    return image + _principal_points(rig, principal_points)
+    return image + rig_principal_points(rig, principal_points)
 
 
 def track_residuals(rig, tracks, *, principal_points=None):
@@ -714,7 +738,7 @@ def track_residuals(rig, tracks, *, principal_points=None):
 
     """
     tracks = _tracks_array(rig, tracks)
-    q = np.asarray(tracks, dtype=np.float64) - _principal_points(rig, principal_points)
+    q = np.asarray(tracks, dtype=np.float64) - rig_principal_points(rig, principal_points)
     solved = _masked_solve(rig, q)
     a = solved['a']
     valid = (solved['views'] >= 2) & (a > 0.0) & (a < np.inf) & np.isfinite(solved['rss'])

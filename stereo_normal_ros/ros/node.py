@@ -40,7 +40,8 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_srvs.srv import Trigger
 
 from stereo_normal_ros.core.kernels import (
-    NUMBA_UNAVAILABLE, pair_array, SignedPairKernel, triangulate_records, warm_up)
+    NUMBA_UNAVAILABLE, pair_array, SignedPairKernel, triangulate_records)
+from stereo_normal_ros.core.kernels.pairs import warm_up
 from stereo_normal_ros.ros.cdr import CloudReader, CloudRecordWriter
 from stereo_normal_ros.ros.config import (
     build_pair, config_from_parameters, principal_point)

@@ -6,7 +6,7 @@ Feature tracks over every camera of the rig, for the triangulation node.
 The node hands each ``keypoint_tracks`` cloud to a :class:`TrackHandler`,
 which reads it (fields ``u_<camera>, v_<camera>``, NaN where unseen),
 triangulates every track over the cameras that saw it and validates the
-points in one pass (:mod:`stereo_normal_ros.core.nview_kernels`), builds the
+points in one pass (:mod:`stereo_normal_ros.core.kernels.tracks`), builds the
 ``track_points`` cloud and keeps a window of recent tracks seen by three or
 more cameras. From that window it estimates the
 principal-point drift of every camera
@@ -24,10 +24,11 @@ import math
 import numpy as np
 
 from stereo_normal_ros.core.drift import estimate_drift
+from stereo_normal_ros.core.kernels import (
+    NUMBA_UNAVAILABLE, TrackKernel, triangulate_track_records)
+from stereo_normal_ros.core.kernels.tracks import INVALID_REASONS, warm_up
 from stereo_normal_ros.core.nview import (
     COVARIANCE_COMPONENTS, NormalRig, pair_covariance, track_covariance)
-from stereo_normal_ros.core.nview_kernels import (
-    INVALID_REASONS, NUMBA_UNAVAILABLE, TrackKernel, triangulate_track_records, warm_up)
 from stereo_normal_ros.ros.config import principal_point
 from stereo_normal_ros.ros.conversions import (
     CloudFormatError, PointCloudWriter, read_reference_observations, rectify_points)

@@ -32,9 +32,10 @@ import numpy as np
 
 from stereo_normal_ros.core import kernels
 from stereo_normal_ros.core.geometry import NormalStereoRig, project, solution18, triangulate
+from stereo_normal_ros.core.kernels import (
+    default_backend, TrackKernel, triangulate_track_records)
+from stereo_normal_ros.core.kernels.tracks import warm_up
 from stereo_normal_ros.core.nview import NormalRig, project_tracks, triangulate_tracks
-from stereo_normal_ros.core.nview_kernels import (
-    default_backend, TrackKernel, triangulate_track_records, warm_up)
 from stereo_normal_ros.tools.arguments import positive_int
 from stereo_normal_ros.tools.bench_memory import (
     CacheFlusher, last_level_cache_bytes, MemoryFloor)
@@ -269,7 +270,7 @@ def run(points=1_000_000, repeat=7, opencv_repeat=1, seed=0, *, flush_bytes=None
     ``flush_bytes`` (default: twice the last-level cache) is written before
     every timed call; 0 times warm caches.
     """
-    warm_up = kernels.warm_up()
+    warm_up = kernels.pairs.warm_up()
     workload = Workload.build(points, seed, opencv_points)
     load_before = _load_average()
     flusher = CacheFlusher(2 * last_level_cache_bytes() if flush_bytes is None

@@ -96,7 +96,7 @@ _PROFILE_FUNCTIONS = {
     # The node reads the serialized cloud, then its four fields.
     'read': (('cdr.py', 'read'), ('conversions.py', 'read_keypoint_block')),
     # The kernel triangulates and validates in one pass: one stage.
-    'triangulate': (('kernels.py', 'triangulate_records'),),
+    'triangulate': (('kernels/pairs.py', 'triangulate_records'),),
     'build': (('cdr.py', 'serialized'),),
     'publish': (('publisher.py', 'publish'),),
     'node_callback': (('node.py', '_on_keypoints'),),

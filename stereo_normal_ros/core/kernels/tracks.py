@@ -53,26 +53,25 @@ the first track.
 
 from dataclasses import dataclass
 import math
-import threading
 import time
 import typing
+from typing import Any, Dict, Iterable, Optional, Tuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from stereo_normal_ros.core.compiled import (
-    backend_or_default, BACKENDS, cache_error, default_backend, describe, float32_limit, jit,
-    numba, NUMBA_UNAVAILABLE)
-from stereo_normal_ros.core.nview import _principal_points, NormalRig
+from stereo_normal_ros.core.kernels.runtime import (
+    backend_or_default, describe, float32_limit, jit, numba, numpy_report, read_only,
+    require_numba, ThreadScratch, warm_up_report)
+from stereo_normal_ros.core.nview import NormalRig, rig_principal_points
 
 
 __all__ = [
-    'BACKENDS',
     'INVALID_REASONS',
-    'NUMBA_UNAVAILABLE',
     'TRACK_RECORD_FIELDS',
     'TrackCounts',
     'TrackKernel',
-    'default_backend',
+    'VALID',
     'triangulate_track_records',
     'warm_up',
 ]
@@ -128,7 +127,7 @@ class TrackCounts(typing.NamedTuple):
     residual: int
     valid: int
 
-    def invalid(self):
+    def invalid(self) -> Dict[str, int]:
         """Return ``{reason: count}`` of the invalid tracks (every reason, zeros too)."""
         return dict(zip(INVALID_REASONS, self[:len(INVALID_REASONS)]))
 
@@ -184,11 +183,13 @@ class TrackKernel:
     min_depth: float
     max_depth: float
     image_bounds: np.ndarray
-    constants: tuple
+    constants: Tuple[float, ...]
 
     @classmethod
-    def from_rig(cls, rig, principal_points=None, *, max_residual_px=math.inf,
-                 min_depth=0.0, max_depth=math.inf, image_sizes=None, image_margin_px=0.0):
+    def from_rig(cls, rig: NormalRig, principal_points: Optional[ArrayLike] = None, *,
+                 max_residual_px: float = math.inf, min_depth: float = 0.0,
+                 max_depth: float = math.inf, image_sizes: Optional[ArrayLike] = None,
+                 image_margin_px: float = 0.0) -> 'TrackKernel':
         """
         Fold a rig, its principal points and the validity limits into constants.
 
@@ -229,7 +230,7 @@ class TrackKernel:
             raise ValueError(f'rig must be a NormalRig, got {type(rig).__name__}')
         n = rig.camera_count
         # A copy: it is made read-only below.
-        pp = np.array(_principal_points(rig, principal_points))
+        pp = np.array(rig_principal_points(rig, principal_points))
         limits = {'max_residual_px': max_residual_px, 'min_depth': min_depth,
                   'max_depth': max_depth}
         for name, value in limits.items():
@@ -638,11 +639,13 @@ def _check(kernel, tracks, out, status_out, outside):
 
 
 _NO_FLAGS = np.zeros(0, dtype=np.bool_)
-_SCRATCH = threading.local()
+_SCRATCH = ThreadScratch()
 
 
-def triangulate_track_records(kernel, tracks, out, *, status_out=None, outside=None,
-                              backend=None):
+def triangulate_track_records(kernel: TrackKernel, tracks: np.ndarray, out: np.ndarray, *,
+                              status_out: Optional[np.ndarray] = None,
+                              outside: Optional[np.ndarray] = None,
+                              backend: Optional[str] = None) -> TrackCounts:
     """
     Triangulate tracks into float32 records and count the invalid ones.
 
@@ -690,14 +693,9 @@ def triangulate_track_records(kernel, tracks, out, *, status_out=None, outside=N
     if backend == 'numpy':
         counts = _records_numpy(tracks, out, status_out, outside, kernel.constants)
         return TrackCounts(*counts, count - sum(counts))
-    if numba is None:
-        raise ValueError(f'backend numba is not available: {NUMBA_UNAVAILABLE}')
+    require_numba()
     # The loop reads packed tracks and writes packed records (literal strides).
-    src = np.ascontiguousarray(tracks).reshape(-1)
-    if src.flags.writeable:
-        # One array type for numba whatever the caller's flags (one compilation).
-        src = src.view()
-        src.flags.writeable = False
+    src = read_only(np.ascontiguousarray(tracks).reshape(-1))
     records = out if out.shape[1] == len(TRACK_RECORD_FIELDS) else _buffer(
         'records', (count, len(TRACK_RECORD_FIELDS)), np.float32)
     status = status_out if status_out is not None else _buffer('status', (count,), np.uint8)
@@ -711,17 +709,11 @@ def triangulate_track_records(kernel, tracks, out, *, status_out=None, outside=N
 
 def _buffer(name, shape, dtype):
     """Return this thread's scratch array ``name`` of ``shape`` (grown, never shrunk)."""
-    buffers = getattr(_SCRATCH, 'buffers', None)
-    if buffers is None:
-        buffers = _SCRATCH.buffers = {}
-    array = buffers.get(name)
-    if array is None or array.shape[0] < shape[0]:
-        array = buffers[name] = np.empty((max(shape[0], _BLOCK_TRACKS),) + shape[1:],
-                                         dtype=dtype)
-    return array[:shape[0]]
+    return _SCRATCH.array(name, shape, dtype, minimum=_BLOCK_TRACKS)
 
 
-def warm_up(camera_counts=(3,), dtypes=(np.float64,)):
+def warm_up(camera_counts: Iterable[int] = (3,),
+            dtypes: Iterable[Any] = (np.float64,)) -> Dict[str, Any]:
     """
     Compile, or load from numba's cache, the kernels for rigs of these sizes.
 
@@ -743,7 +735,7 @@ def warm_up(camera_counts=(3,), dtypes=(np.float64,)):
     """
     start = time.perf_counter()
     if numba is None:
-        return {'backend': 'numpy', 'seconds': 0.0, 'reason': NUMBA_UNAVAILABLE}
+        return numpy_report()
     for n in camera_counts:
         centres = [[0.1 * k, 0.01 * k * k, 0.0] for k in range(int(n))]
         rig = NormalRig.from_geometry(centres, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], 500.0)
@@ -753,7 +745,4 @@ def warm_up(camera_counts=(3,), dtypes=(np.float64,)):
             tracks = np.zeros((2, int(n), 2), dtype=dtype)
             triangulate_track_records(kernel, tracks, out)
             triangulate_track_records(kernel, tracks, out, outside=np.zeros(2, dtype=bool))
-    misses = sum(sum(f.stats.cache_misses.values()) for f in (_records_compiled,))
-    return {'backend': 'numba', 'version': numba.__version__,
-            'seconds': time.perf_counter() - start, 'loaded_from_cache': misses == 0,
-            'cache_error': cache_error()}
+    return warm_up_report(start, (_records_compiled,))

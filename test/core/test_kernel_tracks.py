@@ -8,10 +8,10 @@ import sys
 import numpy as np
 from nview_scenes import points_in_front, random_rig, random_visibility
 import pytest
-from stereo_normal_ros.core import nview_kernels
-from stereo_normal_ros.core.nview import NormalRig, project_tracks, triangulate_tracks
-from stereo_normal_ros.core.nview_kernels import (
+from stereo_normal_ros.core.kernels import tracks as track_kernels
+from stereo_normal_ros.core.kernels.tracks import (
     INVALID_REASONS, TRACK_RECORD_FIELDS, TrackKernel, triangulate_track_records)
+from stereo_normal_ros.core.nview import NormalRig, project_tracks, triangulate_tracks
 
 VALID = len(INVALID_REASONS)
 CANONICAL_NAN = 0x7fc00000
@@ -214,7 +214,7 @@ def test_bad_arguments_are_rejected_saying_what_was_expected():
 
 
 def test_warm_up_reports_the_backend():
-    report = nview_kernels.warm_up((2, 3))
+    report = track_kernels.warm_up((2, 3))
     assert report['backend'] == 'numba' and report['version']
     assert report['seconds'] >= 0.0 and report['cache_error'] is None
 
@@ -224,7 +224,7 @@ def test_without_numba_the_numpy_kernel_runs_and_says_why():
         'import sys, warnings',
         "sys.modules['numba'] = None",
         'import numpy as np',
-        'from stereo_normal_ros.core import nview_kernels as k',
+        'from stereo_normal_ros.core import kernels as k',
         'from stereo_normal_ros.core.nview import NormalRig',
         'rig = NormalRig.from_geometry([[0, 0, 0], [0.1, 0, 0]], [0, 0, 1], [1, 0, 0], 500.0)',
         'out = np.empty((1, 5), dtype=np.float32)',
@@ -255,10 +255,10 @@ def test_float64_records_are_bit_identical_too():
                 if backend == 'numba':
                     src = part.reshape(-1)
                     src.flags.writeable = False
-                    nview_kernels._records_compiled(src, len(part), out.reshape(-1), status,
-                                                    nview_kernels._NO_FLAGS, kernel.constants)
+                    track_kernels._records_compiled(src, len(part), out.reshape(-1), status,
+                                                    track_kernels._NO_FLAGS, kernel.constants)
                 else:
-                    nview_kernels._records_numpy(part, out, status, None, kernel.constants)
+                    track_kernels._records_numpy(part, out, status, None, kernel.constants)
                 records.append(out)
             np.testing.assert_array_equal(records[0].view(np.uint64),
                                           records[1].view(np.uint64))

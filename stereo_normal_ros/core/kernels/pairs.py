@@ -42,30 +42,28 @@ every start. :func:`warm_up` compiles or loads them ahead of the first pair.
 """
 
 from dataclasses import dataclass
-import itertools
 import math
-import threading
 import time
 import typing
+from typing import Any, Dict, Optional, Sequence, Tuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from stereo_normal_ros.core.compiled import (
-    backend_or_default, BACKENDS, cache_error, default_backend, describe, float32_limit, jit,
-    numba, NUMBA_UNAVAILABLE)
-from stereo_normal_ros.core.geometry import _adjacent_columns, _principal_points
+from stereo_normal_ros.core.geometry import (
+    adjacent_columns, NormalStereoRig, pair_principal_points)
+from stereo_normal_ros.core.kernels.runtime import (
+    backend_or_default, describe, float32_limit, jit, numba, numpy_report, read_only,
+    require_numba, run_in_two_threads, ThreadScratch, warm_up_report)
 
 
 __all__ = [
-    'BACKENDS',
     'INVALID_REASONS',
-    'NUMBA_UNAVAILABLE',
+    'PARALLEL_MIN_PAIRS',
     'RECORD_FIELDS',
     'RecordCounts',
     'SignedPairKernel',
-    'default_backend',
     'pair_array',
-    'run_in_two_threads',
     'triangulate_records',
     'triangulate_records_prange',
     'warm_up',
@@ -103,7 +101,7 @@ class RecordCounts(typing.NamedTuple):
     too_near: int
     valid: int
 
-    def invalid(self):
+    def invalid(self) -> Dict[str, int]:
         """Return ``{reason: count}`` of the invalid pairs (every reason, zeros too)."""
         return dict(zip(INVALID_REASONS, self[:len(INVALID_REASONS)]))
 
@@ -131,18 +129,21 @@ class SignedPairKernel:
 
     """
 
-    rig: object
-    principal_point_1: tuple
-    principal_point_2: tuple
+    rig: NormalStereoRig
+    principal_point_1: Tuple[float, float]
+    principal_point_2: Tuple[float, float]
     max_epipolar_error_px: float
     min_disparity_px: float
     max_disparity_px: float
-    constants: tuple
+    constants: Tuple[float, ...]
 
     @classmethod
-    def from_rig(cls, rig, principal_point_1=(0.0, 0.0), principal_point_2=(0.0, 0.0), *,
-                 max_epipolar_error_px=math.inf, min_disparity_px=0.0, min_range=0.0,
-                 max_range=math.inf, image_bounds_1=None, image_bounds_2=None):
+    def from_rig(cls, rig: NormalStereoRig, principal_point_1: ArrayLike = (0.0, 0.0),
+                 principal_point_2: ArrayLike = (0.0, 0.0), *,
+                 max_epipolar_error_px: float = math.inf, min_disparity_px: float = 0.0,
+                 min_range: float = 0.0, max_range: float = math.inf,
+                 image_bounds_1: Optional[Sequence[float]] = None,
+                 image_bounds_2: Optional[Sequence[float]] = None) -> 'SignedPairKernel':
         """
         Fold a rig, its principal points and the validity limits into constants.
 
@@ -175,7 +176,7 @@ class SignedPairKernel:
             negative, or ``max_range`` is not positive.
 
         """
-        centre_1, centre_2 = _principal_points(principal_point_1, principal_point_2)
+        centre_1, centre_2 = pair_principal_points(principal_point_1, principal_point_2)
         limits = {'max_epipolar_error_px': max_epipolar_error_px,
                   'min_disparity_px': min_disparity_px, 'min_range': min_range,
                   'max_range': max_range}
@@ -225,17 +226,13 @@ class SignedPairKernel:
 # numpy reference
 # --------------------------------------------------------------------------
 
-_SCRATCH = threading.local()
+_SCRATCH = ThreadScratch()
 
 
 def _scratch(block):
-    """Return this thread's float64 block temporaries, allocated once."""
-    buffers = getattr(_SCRATCH, 'buffers', None)
-    if buffers is None or buffers[0].shape[0] < block:
-        buffers = tuple(np.empty(block) for _ in range(12)) + (
-            np.empty(block, dtype=np.float32), np.empty(block, dtype=np.float32))
-        _SCRATCH.buffers = buffers
-    return buffers
+    """Return this thread's block temporaries: 12 float64, then 2 float32."""
+    return tuple(_SCRATCH.array(f'float64_{i}', (block,)) for i in range(12)) + tuple(
+        _SCRATCH.array(f'float32_{i}', (block,), np.float32) for i in range(2))
 
 
 def _records_numpy(pairs, out, valid_out, constants):
@@ -453,120 +450,12 @@ else:
     _records_serial = _records_prange = None
 
 
-class _ChunkPool:
-    """
-    The calling thread and one worker thread take chunks from one counter.
-
-    A chunk is ``work(start, stop)``, a numba call that releases the GIL. A
-    thread that is not scheduled takes no more chunks and the other does
-    them, so a busy second core costs at most the chunk in hand, not half
-    the job. One job at a time: callers hold :attr:`lock`.
-    """
-
-    def __init__(self):
-        self.lock = threading.Lock()
-        self._changed = threading.Condition()
-        self._job = None
-        self._generation = 0
-        self._busy = False
-        self._worker = None
-
-    def run(self, work, count, chunk):
-        """Run ``work`` over ``[0, count)`` in ``chunk``-sized parts; return the results."""
-        job = (work, count, chunk, itertools.count(), [], [])
-        with self._changed:
-            if self._worker is None or not self._worker.is_alive():
-                self._worker = threading.Thread(target=self._serve, daemon=True,
-                                                name='stereo_normal_ros kernel')
-                self._worker.start()
-            self._job = job
-            self._generation += 1
-            self._changed.notify_all()
-        try:
-            self._take(job)
-        finally:
-            # Never return while the worker still works on this job's arrays,
-            # and keep no reference to them afterwards.
-            with self._changed:
-                while self._busy:
-                    self._changed.wait()
-                self._job = None
-        if job[5]:
-            raise job[5][0]
-        return job[4]
-
-    @staticmethod
-    def _take(job):
-        work, count, chunk, counter, results, _ = job
-        while True:
-            start = next(counter) * chunk
-            if start >= count:
-                return
-            results.append(work(start, min(start + chunk, count)))
-
-    def _serve(self):
-        seen = 0
-        while True:
-            with self._changed:
-                while self._generation == seen:
-                    self._changed.wait()
-                seen = self._generation
-                job = self._job
-                if job is None:     # finished before this thread woke
-                    continue
-                self._busy = True
-            try:
-                self._take(job)
-            except BaseException as exc:    # noqa: B902 - handed to the caller
-                job[5].append(exc)
-            finally:
-                job = None
-                with self._changed:
-                    self._busy = False
-                    self._changed.notify_all()
-
-
-_POOL = _ChunkPool()
-
-
-def run_in_two_threads(work, count, chunk):
-    """
-    Run ``work(start, stop)`` over ``[0, count)``, on this thread and a worker.
-
-    Parameters
-    ----------
-    work : callable
-        ``work(start, stop)`` handles items ``start:stop`` and returns a
-        result; it should release the GIL (a ``nogil`` numba function).
-    count : int
-        Number of items.
-    chunk : int
-        Items per call of ``work``; threads take chunks as they come free.
-
-    Returns
-    -------
-    list
-        The results of the calls, in no particular order. When another call
-        is already running (from another thread) this one runs in the
-        calling thread alone.
-
-    """
-    if count <= 0:
-        return []
-    if not _POOL.lock.acquire(blocking=False):
-        return [work(start, min(start + chunk, count)) for start in range(0, count, chunk)]
-    try:
-        return _POOL.run(work, count, chunk)
-    finally:
-        _POOL.lock.release()
-
-
 def _chunk_pairs(n):
     """Return the pairs per chunk for two threads: 8+ chunks, 16k to 128k pairs."""
     return max(_MIN_CHUNK_PAIRS, min(_MAX_CHUNK_PAIRS, n // 8)) // 16 * 16
 
 
-def pair_array(uv_1, uv_2):
+def pair_array(uv_1: ArrayLike, uv_2: ArrayLike) -> np.ndarray:
     """
     Return the pairs as one (N, 4) array ``[u1, v1, u2, v2]`` for the kernel.
 
@@ -595,7 +484,7 @@ def pair_array(uv_1, uv_2):
         raise ValueError(f'uv_1 and uv_2 must both have shape (N, 2), got {uv_1.shape} and '
                          f'{uv_2.shape}')
     if uv_1.dtype in (np.float32, np.float64):
-        view = _adjacent_columns(uv_1, uv_2)
+        view = adjacent_columns(uv_1, uv_2)
         if view is not None:
             return view
     dtype = np.float32 if uv_1.dtype == uv_2.dtype == np.float32 else np.float64
@@ -608,12 +497,7 @@ def pair_array(uv_1, uv_2):
 def _flat_input(pairs):
     """Return ``(flat, step)``: a read-only 1-D view of the pairs' buffer, or None."""
     if pairs.flags.c_contiguous:
-        flat = pairs.reshape(-1)
-        if flat.flags.writeable:
-            # One array type for numba whatever the caller's flags (one compilation).
-            flat = flat.view()
-            flat.flags.writeable = False
-        return flat, 4
+        return read_only(pairs.reshape(-1)), 4
     item = pairs.dtype.itemsize
     row = pairs.strides[0]
     if pairs.strides[1] != item or row % item or row < 4 * item or not pairs.flags.aligned:
@@ -647,7 +531,9 @@ def _check(pairs, out, valid_out):
 _NO_VALID = np.zeros(0, dtype=np.bool_)
 
 
-def triangulate_records(kernel, pairs, out, *, valid_out=None, backend=None, threads=None):
+def triangulate_records(kernel: SignedPairKernel, pairs: np.ndarray, out: np.ndarray, *,
+                        valid_out: Optional[np.ndarray] = None, backend: Optional[str] = None,
+                        threads: Optional[int] = None) -> RecordCounts:
     """
     Triangulate pairs into 20-byte records and count the invalid ones.
 
@@ -693,8 +579,7 @@ def triangulate_records(kernel, pairs, out, *, valid_out=None, backend=None, thr
     if backend == 'numpy':
         counts = _records_numpy(pairs, out, valid_out, kernel.constants)
     else:
-        if numba is None:
-            raise ValueError(f'backend numba is not available: {NUMBA_UNAVAILABLE}')
+        require_numba()
         flat = _flat_input(pairs)
         if flat is None:
             flat = _flat_input(np.ascontiguousarray(pairs))
@@ -717,7 +602,8 @@ def triangulate_records(kernel, pairs, out, *, valid_out=None, backend=None, thr
     return RecordCounts(*counts, n - sum(counts))
 
 
-def triangulate_records_prange(kernel, pairs, out):
+def triangulate_records_prange(kernel: SignedPairKernel, pairs: np.ndarray,
+                               out: np.ndarray) -> RecordCounts:
     """
     Run the numba kernel in numba's prange over two fixed halves, for comparison.
 
@@ -726,8 +612,7 @@ def triangulate_records_prange(kernel, pairs, out):
     :func:`triangulate_records` uses. Compiled on first use.
     """
     pairs = _check(pairs, out, None)
-    if numba is None:
-        raise ValueError(f'numba is not available: {NUMBA_UNAVAILABLE}')
+    require_numba('numba')
     n = pairs.shape[0]
     if n == 0:
         return RecordCounts(0, 0, 0, 0, 0, 0, 0)
@@ -741,7 +626,7 @@ def triangulate_records_prange(kernel, pairs, out):
     return RecordCounts(*counts, n - sum(counts))
 
 
-def warm_up():
+def warm_up() -> Dict[str, Any]:
     """
     Compile, or load from numba's cache, every variant the node can call.
 
@@ -755,8 +640,7 @@ def warm_up():
     """
     start = time.perf_counter()
     if numba is None:
-        return {'backend': 'numpy', 'seconds': 0.0, 'reason': NUMBA_UNAVAILABLE}
-    from stereo_normal_ros.core.geometry import NormalStereoRig
+        return numpy_report()
     rig = NormalStereoRig.from_geometry([0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 1.0],
                                         [1.0, 0.0, 0.0], 500.0)
     kernel = SignedPairKernel.from_rig(rig)
@@ -767,7 +651,4 @@ def warm_up():
         for threads in (1, 2):
             triangulate_records(kernel, pairs, out, threads=threads)
             triangulate_records(kernel, pairs, out, valid_out=valid, threads=threads)
-    misses = sum(_records_serial.stats.cache_misses.values())
-    return {'backend': 'numba', 'version': numba.__version__,
-            'seconds': time.perf_counter() - start, 'loaded_from_cache': misses == 0,
-            'cache_error': cache_error()}
+    return warm_up_report(start, (_records_serial,))

@@ -5,14 +5,13 @@
 import os
 import subprocess
 import sys
-import threading
 
 import numpy as np
 import pytest
 
 from stereo_normal_ros.core import kernels
 from stereo_normal_ros.core.geometry import NormalStereoRig, project, triangulate
-from stereo_normal_ros.core.kernels import (
+from stereo_normal_ros.core.kernels.pairs import (
     INVALID_REASONS, pair_array, RecordCounts, SignedPairKernel, triangulate_records)
 
 RIG_CODE = ('from stereo_normal_ros.core.geometry import NormalStereoRig\n'
@@ -266,35 +265,6 @@ def test_two_threads_split_any_length_like_one():
         assert_same_bytes(one, (out, counts, one[2]))
 
 
-def test_two_threads_take_every_chunk_once_and_pass_errors_on():
-    seen = []
-
-    def work(start, stop):
-        seen.extend(range(start, stop))
-        return stop - start
-    for count, chunk in ((1, 5), (100, 7), (100000, 4096)):
-        seen.clear()
-        assert sum(kernels.run_in_two_threads(work, count, chunk)) == count
-        assert sorted(seen) == list(range(count))
-    assert kernels.run_in_two_threads(work, 0, 16) == []
-
-    def failing(start, stop):
-        raise ZeroDivisionError(f'chunk {start}')
-    with pytest.raises(ZeroDivisionError, match='chunk'):
-        kernels.run_in_two_threads(failing, 64, 8)
-    # Callers in other threads at the same time: each gets its own results.
-    results = {}
-
-    def caller(name):
-        results[name] = sorted(kernels.run_in_two_threads(lambda a, b: (name, a), 50000, 128))
-    threads = [threading.Thread(target=caller, args=(name,)) for name in range(4)]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join(timeout=30)
-    assert results == {name: [(name, a) for a in range(0, 50000, 128)] for name in range(4)}
-
-
 @pytest.mark.parametrize('backend', kernels.BACKENDS)
 def test_empty_input_writes_nothing_and_counts_nothing(backend):
     rig = NormalStereoRig.from_geometry([0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 1.0],
@@ -343,7 +313,7 @@ def test_without_numba_the_numpy_kernel_runs_and_says_why():
         'import numpy as np\n'
         'from stereo_normal_ros.core import kernels as k\n' + RIG_CODE
         + 'out = np.empty((1, 5), np.float32)\n'
-        'print(k.default_backend(), k.warm_up()["backend"])\n'
+        'print(k.default_backend(), k.pairs.warm_up()["backend"])\n'
         'print(k.triangulate_records(k.SignedPairKernel.from_rig(rig), '
         'np.array([[10.0, 0, 0, 0]]), out).valid, out[0, 2])\n'
         'print(k.NUMBA_UNAVAILABLE)\n')
@@ -358,7 +328,7 @@ def test_a_second_process_loads_the_compiled_kernel_from_the_cache(tmp_path):
             'from stereo_normal_ros.core import kernels as k\n' + RIG_CODE
             + 'k.triangulate_records(k.SignedPairKernel.from_rig(rig), '
             'np.zeros((1, 4), np.float32), np.empty((1, 5), np.float32), threads=1)\n'
-            'stats = k._records_serial.stats\n'
+            'stats = k.pairs._records_serial.stats\n'
             'print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))\n')
     assert _python(code, NUMBA_CACHE_DIR=str(tmp_path)).split() == ['0', '1']
     assert list(tmp_path.rglob('*.nbi'))
@@ -366,8 +336,8 @@ def test_a_second_process_loads_the_compiled_kernel_from_the_cache(tmp_path):
 
 
 def test_warm_up_reports_the_backend_and_leaves_everything_compiled():
-    report = kernels.warm_up()
+    report = kernels.pairs.warm_up()
     assert report['backend'] == 'numba' and report['version'] == kernels.numba.__version__
     assert report['seconds'] >= 0.0 and report['cache_error'] is None
     # Every variant the node calls is compiled: float32 and float64 input.
-    assert len(kernels._records_serial.signatures) == 2
+    assert len(kernels.pairs._records_serial.signatures) == 2
