@@ -19,6 +19,7 @@ numpy only; nothing here imports ROS.
 
 from dataclasses import dataclass
 import math
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -78,7 +79,7 @@ class DriftEstimate:
     tracks_rejected: int
     noise_px: float
     inliers: np.ndarray
-    gauge_reference: tuple = None
+    gauge_reference: Optional[Tuple[str, str]] = None
 
     def along_offset_error_px(self):
         """

@@ -149,7 +149,7 @@ def remove_gauge(gauge: np.ndarray, vector: ArrayLike) -> np.ndarray:
     return vector - gauge.T @ (gauge @ vector)
 
 
-def _pair_constraints(anchors: ArrayLike, pair_indices: Sequence[int],
+def _pair_constraints(anchors: np.ndarray, pair_indices: Sequence[int],
                       size: int) -> np.ndarray:
     """
     Return the three constraints that fix the gauge on a pair, shape (3, size).
@@ -168,7 +168,7 @@ def _pair_constraints(anchors: ArrayLike, pair_indices: Sequence[int],
     return constraints
 
 
-def pair_referenced_corrections(corrections: ArrayLike, gauge: ArrayLike, anchors: ArrayLike,
+def pair_referenced_corrections(corrections: ArrayLike, gauge: ArrayLike, anchors: np.ndarray,
                                 pair_indices: Sequence[int]) -> np.ndarray:
     """
     Re-fix the gauge of principal-point corrections on a reference pair.
@@ -207,7 +207,7 @@ def pair_referenced_corrections(corrections: ArrayLike, gauge: ArrayLike, anchor
     return (flat + np.asarray(gauge).T @ weights).reshape(n, 2)
 
 
-def pair_reference_map(gauge: ArrayLike, anchors: ArrayLike,
+def pair_reference_map(gauge: ArrayLike, anchors: np.ndarray,
                        pair_indices: Sequence[int]) -> np.ndarray:
     """
     Return the linear map of :func:`pair_referenced_corrections`, shape (2n, 2n).

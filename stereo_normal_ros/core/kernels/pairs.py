@@ -130,8 +130,8 @@ class SignedPairKernel:
     """
 
     rig: NormalStereoRig
-    principal_point_1: Tuple[float, float]
-    principal_point_2: Tuple[float, float]
+    principal_point_1: Tuple[float, ...]
+    principal_point_2: Tuple[float, ...]
     max_epipolar_error_px: float
     min_disparity_px: float
     max_disparity_px: float
@@ -187,16 +187,16 @@ class SignedPairKernel:
             limits[name] = value
         if not limits['max_range'] > 0.0:
             raise ValueError(f'max_range must be > 0, got {max_range!r}')
-        bounds = []
-        for name, value in (('image_bounds_1', image_bounds_1),
+        bounds: typing.List[float] = []
+        for name, given in (('image_bounds_1', image_bounds_1),
                             ('image_bounds_2', image_bounds_2)):
-            value = (-math.inf, math.inf, -math.inf, math.inf) if value is None else \
-                tuple(float(v) for v in value)
-            if len(value) != 4 or any(math.isnan(v) for v in value) or \
-                    not (value[0] <= value[1] and value[2] <= value[3]):
+            box = (-math.inf, math.inf, -math.inf, math.inf) if given is None else \
+                tuple(float(v) for v in given)
+            if len(box) != 4 or any(math.isnan(v) for v in box) or \
+                    not (box[0] <= box[1] and box[2] <= box[3]):
                 raise ValueError(f'{name} must be (u_low, u_high, v_low, v_high) with '
-                                 f'low <= high, got {value!r}')
-            bounds.extend(value)
+                                 f'low <= high, got {box!r}')
+            bounds.extend(box)
         # The depth along the axis is B d / δ_s: range limits are disparity limits.
         scale = rig.baseline * rig.focal_length
         low = max(limits['min_disparity_px'], scale / limits['max_range'])

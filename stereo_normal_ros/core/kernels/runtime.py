@@ -204,7 +204,7 @@ class _ChunkPool:
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self._changed = threading.Condition()
-        self._job = None
+        self._job: Optional[tuple] = None
         self._generation = 0
         self._busy = False
         self._worker = None
