@@ -34,7 +34,7 @@ import types
 import cv2
 import numpy as np
 
-from stereo_normal_ros.core.matching_kernels import correlation_scores, pair_hamming_distances
+from stereo_normal_ros.core.kernels.matching import correlation_scores, pair_hamming_distances
 
 __all__ = [
     'DETECTORS',

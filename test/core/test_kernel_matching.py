@@ -5,8 +5,8 @@
 import cv2
 import numpy as np
 import pytest
-from stereo_normal_ros.core.compiled import numba
-from stereo_normal_ros.core.matching_kernels import correlation_scores, pair_hamming_distances
+from stereo_normal_ros.core.kernels.matching import correlation_scores, pair_hamming_distances
+from stereo_normal_ros.core.kernels.runtime import numba
 
 BACKENDS = ['numpy'] + (['numba'] if numba is not None else [])
 

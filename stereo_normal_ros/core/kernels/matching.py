@@ -4,7 +4,7 @@
 The matcher's per-match loops: Hamming distances of candidate pairs and patch correlation.
 
 Both come in two implementations that compute the same numbers: a numba
-loop (compiled with :func:`stereo_normal_ros.core.compiled.jit`: cached on
+loop (compiled with :func:`stereo_normal_ros.core.kernels.runtime.jit`: cached on
 disk, no fast-math) and a numpy reference, run where numba cannot be
 imported. Identity holds by construction: the Hamming distances are
 integer popcounts, and the correlation's five sums (of the patch, the
@@ -15,7 +15,7 @@ same order in both.
 
 import numpy as np
 
-from stereo_normal_ros.core.compiled import backend_or_default, jit, numba
+from stereo_normal_ros.core.kernels.runtime import backend_or_default, jit, numba
 
 __all__ = ['correlation_scores', 'pair_hamming_distances']
 
