@@ -29,7 +29,7 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
-            'triangulation_node = stereo_normal_ros.ros.node:main',
+            'triangulation_node = stereo_normal_ros.ros.triangulation_node:main',
             'stereo_matcher_node = stereo_normal_ros.ros.matcher_node:main',
         ],
     },

@@ -13,7 +13,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header
 from stereo_normal_ros.ros.image_conversions import array_to_image
 from stereo_normal_ros.ros.matcher_node import MatcherNode
-from stereo_normal_ros.ros.node import TriangulationNode
+from stereo_normal_ros.ros.triangulation_node import TriangulationNode
 
 
 def rig_parameters(baseline_m, cameras=('left', 'right'), extra=None):

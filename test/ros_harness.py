@@ -15,7 +15,7 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from stereo_normal_ros.ros.conversions import make_point_cloud
-from stereo_normal_ros.ros.node import NODE_NAME, TriangulationNode
+from stereo_normal_ros.ros.triangulation_node import NODE_NAME, TriangulationNode
 import yaml
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'stereo_normal.yaml'
@@ -153,7 +153,7 @@ class Harness(SpunNodes):
             for name, info in infos.items():
                 self.info_pubs[name].publish(info)
             if self.wait_for(lambda: all(
-                    self.node._models.get(n) is not None for n in infos), 0.1):
+                    self.node.pairs.models.get(n) is not None for n in infos), 0.1):
                 return True
         return False
 

@@ -102,7 +102,9 @@ def test_the_ros_rule_tells_a_forbidden_import():
 def test_importing_the_core_and_the_config_loads_no_ros():
     modules = sorted(f'stereo_normal_ros.core.{p.stem}' for p in (PACKAGE / 'core').glob('*.py')
                      if p.stem != '__init__')
-    code = ('import sys, stereo_normal_ros, stereo_normal_ros.ros.config, '
+    code = ('import sys, stereo_normal_ros, stereo_normal_ros.ros.triangulation_config, '
+            'stereo_normal_ros.ros.matcher_config, stereo_normal_ros.ros.parameter_spec, '
+            'stereo_normal_ros.ros.reporting, '
             + ', '.join(modules) + '; '
             "print(sorted({m.split('.')[0] for m in sys.modules if m.split('.')[0] in "
             "('rclpy', 'sensor_msgs', 'std_msgs', 'rcl_interfaces', 'rosbags')}))")

@@ -297,7 +297,7 @@ def test_launch_file_has_the_canonical_jazzy_form():
     assert [ast.literal_eval(c.args[0]) for c in declared] == ['params_file']
     # The executable it names is the one setup.py installs.
     setup = (PACKAGE_ROOT / 'setup.py').read_text()
-    assert "'triangulation_node = stereo_normal_ros.ros.node:main'" in setup
+    assert "'triangulation_node = stereo_normal_ros.ros.triangulation_node:main'" in setup
 
 
 def test_default_config_is_a_parameter_file_for_the_node():

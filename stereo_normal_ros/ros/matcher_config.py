@@ -1,28 +1,93 @@
 # SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
 # SPDX-License-Identifier: Apache-2.0
 """
-The matcher node's configuration: parameters in, a validated frozen config out.
+The matcher node's parameters and configuration: specs in, a frozen config out.
 
-Pure Python and numpy (no rclpy). The rig parameters (``camera_names``,
-``triangulation_pair``, ``cameras.<name>.position``, ``optical_axis``,
-``image_x_axis``) have the names and meaning of the triangulation node's;
-the matcher settings are the fields of
-:class:`stereo_normal_ros.core.matching.MatcherConfig`.
+Pure Python and numpy (no rclpy). :data:`PARAMETERS` describes every
+parameter the node declares. The rig parameters (``camera_names``,
+``triangulation_pair``, ``cameras.{camera}.position``, ``optical_axis``,
+``image_x_axis``, ``normal_tolerance``) are the triangulation node's
+(:data:`stereo_normal_ros.ros.rig_config.RIG_PARAMETERS`); the matcher
+settings are the fields of :class:`stereo_normal_ros.core.matching.MatcherConfig`,
+with its defaults and ranges.
 """
 
 from dataclasses import dataclass, fields
+from typing import Mapping
 
 import numpy as np
 
 from stereo_normal_ros.core.geometry import NormalStereoRig
-from stereo_normal_ros.core.matching import MatcherConfig
-from stereo_normal_ros.ros.config import rig_cameras
+from stereo_normal_ros.core.matching import DETECTORS, MatcherConfig
+from stereo_normal_ros.ros.parameter_spec import check_ranges, ParameterSpec
+from stereo_normal_ros.ros.rig_config import rig_cameras, RIG_PARAMETERS
 
-__all__ = ['MATCHER_SETTINGS', 'MatcherNodeConfig', 'PairLine',
+__all__ = ['MATCHER_SETTINGS', 'MatcherNodeConfig', 'NODE_NAME', 'PARAMETERS', 'PairLine',
            'matcher_config_from_parameters']
+
+NODE_NAME = 'stereo_keypoint_matcher'
 
 #: Names of the matcher settings (the MatcherConfig fields), in order.
 MATCHER_SETTINGS = tuple(f.name for f in fields(MatcherConfig))
+
+# name: (description, range or None); the defaults are MatcherConfig's, the
+# ranges those MatcherConfig checks.
+_SETTINGS = {
+    'detector': ('feature detector: ' + '; '.join(f'{k}: {v}' for k, v in DETECTORS.items()),
+                 None),
+    'max_features': ('features kept per image after grid bucketing', (1, 1_000_000)),
+    'grid_columns': ('bucketing grid columns (each cell keeps its strongest features)',
+                     (1, 1000)),
+    'grid_rows': ('bucketing grid rows', (1, 1000)),
+    'candidate_factor': ('ORB with several levels and SIFT are asked for this many times '
+                         'max_features candidates (one ORB level, AKAZE: all they find)',
+                         (1.0, 100.0)),
+    'orb_levels': ('ORB pyramid levels (1: one scale, FAST then rotated BRIEF)', (1, 16)),
+    'orb_scale_factor': ('ORB pyramid decimation ratio', (1.0 + 1e-6, 4.0)),
+    'fast_threshold': ('FAST threshold of ORB, intensity levels', (1, 254)),
+    'max_row_difference_px': ('largest distance across the base (rows) of a candidate pair, '
+                              'px', (0.0, 1e4)),
+    'min_disparity_px': ('smallest disparity along the base (u_left - u_right), px',
+                         (-1e5, 1e5)),
+    'max_disparity_px': ('largest disparity along the base (u_left - u_right), px',
+                         (-1e5, 1e5)),
+    'ratio': ("Lowe's ratio: best distance < ratio * second best on the same line",
+              (1e-6, 1.0)),
+    'cross_check': ('keep only mutual best matches (left-right check)', None),
+    'subpixel': ('refine the disparity by patch correlation along the row', None),
+    'patch_radius_px': ('half size of the refinement patch, px', (1, 15)),
+    'search_radius_px': ('refinement search around the descriptor match, px', (1, 16)),
+    'min_correlation': ('smallest accepted correlation of the refinement', (-1.0, 1.0)),
+}
+_KIND = {bool: 'bool', int: 'integer', float: 'double', str: 'string'}
+_DEFAULTS = MatcherConfig()
+_RIG = {spec.name: spec for spec in RIG_PARAMETERS}
+
+#: Every parameter of the matcher node, in declaration order (the
+#: per-camera ``cameras.{camera}.position`` last).
+PARAMETERS = (
+    _RIG['camera_names'],
+    _RIG['triangulation_pair'],
+    _RIG['optical_axis'],
+    _RIG['image_x_axis'],
+    _RIG['normal_tolerance'],
+    ParameterSpec('mono16_bit_depth', 'integer', 16,
+                  'significant bits of mono16 images (scaled to 8 bits for detection)', 9, 16),
+    ParameterSpec('sync_queue_size', 'integer', 10,
+                  'incomplete stamps kept while waiting for every camera', 1, 1000,
+                  read_only=True),
+    ParameterSpec('image_qos_depth', 'integer', 5, 'history depth of the image subscriptions',
+                  1, 1000, read_only=True),
+    ParameterSpec('keypoint_qos_depth', 'integer', 10,
+                  'history depth of the keypoint_pairs and keypoint_tracks publishers '
+                  '(reliable)', 1, 100000, read_only=True),
+    ParameterSpec('diagnostics_period_s', 'double', 1.0, 'period of /diagnostics, s',
+                  0.01, 3600.0, read_only=True),
+    *(ParameterSpec(name, _KIND[type(getattr(_DEFAULTS, name))], getattr(_DEFAULTS, name),
+                    text, *(limits or (None, None)))
+      for name, (text, limits) in _SETTINGS.items()),
+    _RIG['cameras.{camera}.position'],
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,7 +143,7 @@ class MatcherNodeConfig:
     mono16_bit_depth: int
 
 
-def matcher_config_from_parameters(values):
+def matcher_config_from_parameters(values: Mapping[str, object]) -> MatcherNodeConfig:
     """
     Build and validate the matcher node's config from parameter values.
 
@@ -98,6 +163,7 @@ def matcher_config_from_parameters(values):
         Naming the parameter and what is wrong with it.
 
     """
+    check_ranges(PARAMETERS, values)
     names, pair, positions = rig_cameras(values)
     tolerance = float(values.get('normal_tolerance', 1e-6))
     reference, second = pair
@@ -127,8 +193,6 @@ def matcher_config_from_parameters(values):
             settings[name] = values[name]
     matcher = MatcherConfig.from_mapping(settings)
     depth = values.get('mono16_bit_depth', 16)
-    if isinstance(depth, bool) or not isinstance(depth, int) or not 9 <= depth <= 16:
-        raise ValueError(f'mono16_bit_depth must be an integer in 9..16, got {depth!r}')
     return MatcherNodeConfig(
         camera_names=names, triangulation_pair=pair, matcher=matcher,
         pair_direction=pair_direction, track_lines=tuple(tracks),

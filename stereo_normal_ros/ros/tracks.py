@@ -20,6 +20,7 @@ No rclpy here: messages in, messages out, plain values for diagnostics.
 import collections
 from dataclasses import dataclass
 import math
+from typing import Mapping
 
 import numpy as np
 
@@ -28,9 +29,11 @@ from stereo_normal_ros.core.nview import (
     COVARIANCE_COMPONENTS, NormalRig, pair_covariance, track_covariance)
 from stereo_normal_ros.core.nview_kernels import (
     INVALID_REASONS, NUMBA_UNAVAILABLE, TrackKernel, triangulate_track_records, warm_up)
-from stereo_normal_ros.ros.config import principal_point
 from stereo_normal_ros.ros.conversions import (
     CloudFormatError, PointCloudWriter, read_reference_observations, rectify_points)
+from stereo_normal_ros.ros.parameter_spec import check_ranges
+from stereo_normal_ros.ros.reporting import Reporter
+from stereo_normal_ros.ros.triangulation_config import NodeConfig, PARAMETERS, principal_point
 
 __all__ = [
     'CORRECTION_SOURCES',
@@ -78,7 +81,7 @@ class TrackConfig:
     correction_source: str
 
 
-def track_config_from_parameters(values):
+def track_config_from_parameters(values: Mapping[str, object]) -> TrackConfig:
     """
     Build and validate the track config from parameter values.
 
@@ -97,17 +100,10 @@ def track_config_from_parameters(values):
         Naming the parameter and what is wrong with it.
 
     """
-    numbers = {}
-    for key in ('pixel_noise_px', 'max_track_residual_px', 'drift_warn_px'):
-        numbers[key] = float(values[key])
-        if not (math.isfinite(numbers[key]) and numbers[key] >= 0.0):
-            raise ValueError(f'{key} must be finite and >= 0, got {values[key]!r}')
-    for key in ('pixel_noise_px', 'max_track_residual_px'):
-        if not numbers[key] > 0.0:
-            raise ValueError(f'{key} must be > 0, got {values[key]!r}')
+    check_ranges(PARAMETERS, values)
+    numbers = {key: float(values[key])
+               for key in ('pixel_noise_px', 'max_track_residual_px', 'drift_warn_px')}
     window = int(values['drift_window_tracks'])
-    if window < DRIFT_MIN_TRACKS:
-        raise ValueError(f'drift_window_tracks must be >= {DRIFT_MIN_TRACKS}, got {window}')
     source = str(values['correction_source'])
     if source not in CORRECTION_SOURCES:
         raise ValueError(f'correction_source must be one of {", ".join(CORRECTION_SOURCES)}, '
@@ -143,7 +139,7 @@ def build_track_geometry(config, models):
 
     Parameters
     ----------
-    config : stereo_normal_ros.ros.config.NodeConfig
+    config : stereo_normal_ros.ros.triangulation_config.NodeConfig
         The validated node config.
     models : mapping str -> CameraModel or None
         Camera info of every camera of ``config.camera_names``.
@@ -355,6 +351,24 @@ class TrackHandler:
         return False, line
 
     # -- messages ----------------------------------------------------------
+
+    def answer(self, msg: object, config: NodeConfig, track_config: TrackConfig,
+               models: Mapping[str, object], reporter: Reporter) -> object | None:
+        """
+        Answer one ``keypoint_tracks`` message: its ``track_points`` cloud, or None.
+
+        None when it is dropped (no rig yet, a cloud that cannot be read):
+        counted by reason and logged through ``reporter``.
+        """
+        self._counts['track_messages_received'] += 1
+        if self.geometry is None:
+            reporter.drop('no_rig', f'keypoint_tracks: {self.status}')
+            return None
+        try:
+            return self.process(msg, config, track_config, models)
+        except CloudFormatError as exc:
+            reporter.drop(exc.reason, f'keypoint_tracks: {exc}')
+            return None
 
     def process(self, msg, config, track_config, models):
         """

@@ -120,8 +120,8 @@ def correction_job(offsets, centres, anchors, iterations, camera_names, pair, re
         the solver's small figures (condition number, rank, gauge, marks).
 
     """
-    from stereo_normal_ros.core.correction import correct_principal_points
-    from stereo_normal_ros.ros.config import pair_referenced_corrections
+    from stereo_normal_ros.core.correction import (
+        correct_principal_points, pair_referenced_corrections)
     names = list(camera_names)
     result = correct_principal_points(
         offsets, centres, anchors=anchors, model='digital', iterations=iterations,

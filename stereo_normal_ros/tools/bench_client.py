@@ -65,7 +65,7 @@ class SutProcess:
                        '--input', self.input_topic, '--output', self.output_topic,
                        '--depth', str(depth)]
         else:
-            command = ['-m', 'stereo_normal_ros.ros.node', '--ros-args',
+            command = ['-m', 'stereo_normal_ros.ros.triangulation_node', '--ros-args',
                        '--params-file', str(default_config_file()),
                        '-p', f'keypoint_qos_depth:={depth}',
                        '-r', f'keypoint_pairs:={self.input_topic}',
@@ -199,7 +199,7 @@ class Measurer:
                                       reliable)
 
     def _on_diagnostics(self, msg):
-        from stereo_normal_ros.ros.node import NODE_NAME
+        from stereo_normal_ros.ros.triangulation_node import NODE_NAME
         for status in msg.status:
             if status.name == NODE_NAME:
                 values = {kv.key: kv.value for kv in status.values}

@@ -208,7 +208,7 @@ def _write_node_parameters(config, node_name, path):
 
 def _start_node(params_path, log_path, node_name):
     """Start the node as `node_name` on `params_path`, its output going to `log_path`."""
-    return start_logged(['-m', 'stereo_normal_ros.ros.node', '--ros-args',
+    return start_logged(['-m', 'stereo_normal_ros.ros.triangulation_node', '--ros-args',
                          '-r', f'__node:={node_name}', '--params-file', str(params_path)],
                         log_path)
 

@@ -38,7 +38,7 @@ def run(args):
     start = time.monotonic()
     domain = configure_ros_environment()
     from stereo_normal_ros.ros.matcher_node import PAIR_FIELDS
-    from stereo_normal_ros.ros.node import POINT_FIELDS
+    from stereo_normal_ros.ros.triangulation_node import POINT_FIELDS
     from stereo_normal_ros.tools.real_pair import ground_truth_at, load_motorcycle
     from stereo_normal_ros.tools.real_pipeline import (
         camera_infos, Pipeline, PipelineError, read_fields, write_parameters)

@@ -24,7 +24,7 @@ import yaml
 MATCHER_NAME = 'stereo_keypoint_matcher'
 TRIANGULATION_NAME = 'stereo_normal_triangulation'
 _MODULES = {MATCHER_NAME: 'stereo_normal_ros.ros.matcher_node',
-            TRIANGULATION_NAME: 'stereo_normal_ros.ros.node'}
+            TRIANGULATION_NAME: 'stereo_normal_ros.ros.triangulation_node'}
 _STOP_TIMEOUT_S = 5.0
 
 

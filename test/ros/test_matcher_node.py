@@ -181,7 +181,7 @@ def test_three_cameras_publish_keypoint_tracks():
         assert pipeline.matcher.counts()['tracks_skipped.no_camera_info'] == 1
         infos = {name: camera_info(320, 240, focal, (160.0, 120.0)) for name in cameras}
         assert pipeline.send_camera_info(infos, lambda: all(
-            v is not None for v in pipeline.matcher._principal_points.values()))
+            v is not None for v in pipeline.matcher.matching.principal_points.values()))
         before = pipeline.count('keypoint_tracks')
         pipeline.send_images(images, 41, encoding='mono8')
         assert pipeline.wait_for(lambda: pipeline.count('keypoint_tracks') > before)

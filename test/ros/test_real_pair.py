@@ -29,7 +29,7 @@ from pipeline_harness import camera_info, Pipeline, rig_parameters
 import pytest
 from stereo_normal_ros.ros.conversions import read_float_fields
 from stereo_normal_ros.ros.matcher_node import PAIR_FIELDS
-from stereo_normal_ros.ros.node import POINT_FIELDS
+from stereo_normal_ros.ros.triangulation_node import POINT_FIELDS
 from stereo_normal_ros.tools.real_pair import ground_truth_at, load_motorcycle
 
 MAX_MEDIAN_RELATIVE_ERROR = 0.01

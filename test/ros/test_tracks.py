@@ -128,7 +128,7 @@ def default_rig():
 def test_tracks_in_track_points_out_with_views_residuals_and_reasons(harness):
     client = TrackClient(harness)
     assert harness.send_camera_info()
-    assert harness.wait_for(lambda: harness.node._tracks.geometry is not None)
+    assert harness.wait_for(lambda: harness.node.tracks.geometry is not None)
     truth = terrain(8)
     columns = track_columns(truth)
     columns[1, 4:6] = np.nan                     # not seen by top: two views
@@ -173,7 +173,7 @@ def test_keypoints_outside_their_camera_image_make_a_track_invalid(rectified):
 def _check_keypoints_outside_their_camera_image(harness):
     client = TrackClient(harness)
     assert harness.send_camera_info()
-    assert harness.wait_for(lambda: harness.node._tracks.geometry is not None)
+    assert harness.wait_for(lambda: harness.node.tracks.geometry is not None)
     truth = terrain(6, seed=2)
     columns = track_columns(truth)
     # Consistent tracks whose keypoint falls outside one camera's 1280 x 720 image
@@ -201,7 +201,7 @@ def _check_keypoints_outside_their_camera_image(harness):
     unsized = camera_info()
     unsized.width = unsized.height = 0
     harness.info_pubs['top'].publish(unsized)
-    assert harness.wait_for(lambda: harness.node._models['top'].width == 0)
+    assert harness.wait_for(lambda: harness.node.pairs.models['top'].width == 0)
     [out] = client.send(tracks_cloud(columns))
     points = read_cloud(out, TRACK_POINT_FIELDS)
     assert out.width == 5 and np.isfinite(points[:, 0:3]).all()
@@ -212,7 +212,7 @@ def _check_keypoints_outside_their_camera_image(harness):
 def test_covariance_fields_on_points_and_track_points_only_when_asked(harness):
     client = TrackClient(harness)
     assert harness.send_camera_info()
-    assert harness.wait_for(lambda: harness.node._tracks.geometry is not None)
+    assert harness.wait_for(lambda: harness.node.tracks.geometry is not None)
     truth = terrain(20)
     columns = track_columns(truth)
     [out] = client.send(tracks_cloud(columns))
@@ -241,7 +241,7 @@ def test_covariance_fields_on_points_and_track_points_only_when_asked(harness):
 def test_drift_monitor_warns_and_the_correction_from_tracks_agrees(harness):
     client = TrackClient(harness)
     assert harness.send_camera_info()
-    assert harness.wait_for(lambda: harness.node._tracks.geometry is not None)
+    assert harness.wait_for(lambda: harness.node.tracks.geometry is not None)
     truth = terrain(1500, seed=4)
     columns = track_columns(truth, noise=0.3, seed=5, top_offset=TOP_OFFSET)
     client.send(tracks_cloud(columns[:750]))
@@ -283,7 +283,7 @@ def test_bad_tracks_messages_are_dropped_by_reason_like_bad_pairs(harness):
     client.publisher.publish(good)
     assert harness.wait_for(lambda: harness.node.counts().get('dropped.no_rig') == 1)
     assert harness.send_camera_info()
-    assert harness.wait_for(lambda: harness.node._tracks.geometry is not None)
+    assert harness.wait_for(lambda: harness.node.tracks.geometry is not None)
     one_camera = tracks_cloud(track_columns(truth)[:, 4:6], ('top',))
     wrong_type = tracks_cloud(track_columns(truth))
     wrong_type.fields[1].datatype = PointField.UINT32
@@ -314,9 +314,9 @@ def test_a_camera_with_another_focal_length_stops_tracks_not_pairs(harness):
     client = TrackClient(harness)
     assert harness.send_camera_info({'left': camera_info(), 'right': camera_info(0.12),
                                      'top': camera_info(focal=735.0)})
-    assert harness.wait_for(lambda: harness.node._pair is not None)
-    assert harness.node._tracks.geometry is None
-    assert 'not a normal rig: focal lengths differ' in harness.node._tracks.status
+    assert harness.wait_for(lambda: harness.node.pairs.pair is not None)
+    assert harness.node.tracks.geometry is None
+    assert 'not a normal rig: focal lengths differ' in harness.node.tracks.status
     truth = terrain(5)
     assert client.send(tracks_cloud(track_columns(truth)), timeout=0.5) == []
     assert harness.node.counts()['dropped.no_rig'] == 1
@@ -331,7 +331,7 @@ def test_a_camera_with_another_focal_length_stops_tracks_not_pairs(harness):
 
 def test_without_numba_the_node_says_so_once_and_tracks_run_on_numpy():
     code = ("import sys; sys.modules['numba'] = None; "
-            'from stereo_normal_ros.ros.node import main; sys.exit(main())')
+            'from stereo_normal_ros.ros.triangulation_node import main; sys.exit(main())')
     process = subprocess.Popen(
         [sys.executable, '-c', code, '--ros-args', '--params-file', str(CONFIG)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
@@ -373,7 +373,8 @@ def test_ctrl_c_while_the_kernels_compile_at_a_first_start_is_quiet(tmp_path):
     # An empty numba cache: the node compiles its kernels for seconds at start-up.
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / 'numba'))
     process = subprocess.Popen(
-        [sys.executable, '-m', 'stereo_normal_ros.ros.node', '--ros-args', '--params-file',
+        [sys.executable, '-m', 'stereo_normal_ros.ros.triangulation_node', '--ros-args',
+         '--params-file',
          str(CONFIG)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         start_new_session=True)
     context = rclpy.Context()
@@ -406,13 +407,13 @@ def test_a_numba_failure_at_start_up_leaves_the_tracks_on_the_numpy_kernel(harne
     def broken(*args):
         raise RuntimeError('LLVM ERROR: out of luck')
     monkeypatch.setattr(tracks_module, 'warm_up', broken)
-    warning, line = harness.node._tracks.prepare_kernel()
+    warning, line = harness.node.tracks.prepare_kernel()
     assert warning and 'out of luck' in line and 'using the numpy kernel' in line
     client = TrackClient(harness)
     assert harness.send_camera_info()
-    assert harness.wait_for(lambda: harness.node._tracks.geometry is not None)
+    assert harness.wait_for(lambda: harness.node.tracks.geometry is not None)
     truth = terrain(20, seed=3)
     [out] = client.send(tracks_cloud(track_columns(truth)))
     np.testing.assert_allclose(read_cloud(out, TRACK_POINT_FIELDS)[:, 0:3], truth, rtol=2e-5,
                                atol=2e-5)
-    assert harness.node._tracks._backend == 'numpy'
+    assert harness.node.tracks._backend == 'numpy'

@@ -165,7 +165,7 @@ def test_the_demo_runs_in_a_free_domain_and_leaves_a_live_node_alone(tmp_path):
     domain = os.environ['ROS_DOMAIN_ID']
     with open(tmp_path / 'live.log', 'wb') as log:
         live = subprocess.Popen(
-            [sys.executable, '-m', 'stereo_normal_ros.ros.node', '--ros-args',
+            [sys.executable, '-m', 'stereo_normal_ros.ros.triangulation_node', '--ros-args',
              '--params-file', str(ros_env.default_config_file())],
             stdout=log, stderr=subprocess.STDOUT, env=ros_env.child_environment())
     context = rclpy.Context()

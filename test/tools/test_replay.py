@@ -27,7 +27,7 @@ from ros_harness import config_parameters
 from sensor_msgs.msg import PointCloud2, PointField
 from std_srvs.srv import Trigger
 from stereo_normal_ros.core.correction import correct_principal_points
-from stereo_normal_ros.ros.node import NODE_NAME, POINT_FIELDS, TriangulationNode
+from stereo_normal_ros.ros.triangulation_node import NODE_NAME, POINT_FIELDS, TriangulationNode
 from stereo_normal_ros.tools.bag import bag_topics, BagPlayer, BagRecorder, deserialize_record
 from stereo_normal_ros.tools.bag import read_bag, serialize_record, write_bag
 from stereo_normal_ros.tools.ros_env import default_config_file
@@ -401,7 +401,7 @@ def test_fast_replay_still_gives_one_output_per_frame(bag_records, tmp_path):
         fast = replay.player(frames)
         replay.play(replay.player(lead_in), rate=1.0)
         # camera info is best effort: only go on once the node has its rig.
-        assert _wait_for(lambda: replay.node._pair is not None)
+        assert _wait_for(lambda: replay.node.pairs.pair is not None)
         started = time.monotonic()
         assert replay.play(fast, rate=None) == 100
         burst_s = time.monotonic() - started
@@ -446,7 +446,7 @@ def test_correction_service_from_the_bag_recovers_the_injected_offset(
     replay = _Replay(tmp_path / 'points')
     try:
         replay.play(replay.player(lead_in), rate=1.0)
-        assert _wait_for(lambda: replay.node._stored_observations().shape[0] == 120)
+        assert _wait_for(lambda: replay.node.marks.stored().shape[0] == 120)
         response = replay.call('correct_principal_points')
     finally:
         replay.close()

@@ -18,10 +18,11 @@ from rclpy.parameter import Parameter
 from ros_harness import (
     camera_info, CONFIG, Harness, keypoint_cloud, LEFT, pixels, RIGHT, scene, TOP)
 from std_msgs.msg import Header
-from stereo_normal_ros.ros.config import build_pair, config_from_parameters
 from stereo_normal_ros.ros.conversions import camera_model_from_info, make_point_cloud
-from stereo_normal_ros.ros.node import NODE_NAME, screen_marks, SYNC_OBSERVATIONS_FILE_BYTES
+from stereo_normal_ros.ros.reference_marks import screen_marks, SYNC_OBSERVATIONS_FILE_BYTES
 from stereo_normal_ros.ros.runtime import route_warnings_to
+from stereo_normal_ros.ros.triangulation_config import (
+    build_pair, config_from_parameters, NODE_NAME)
 import yaml
 
 POSITIONS = {'left': LEFT, 'right': RIGHT, 'top': TOP}
@@ -95,7 +96,7 @@ def test_a_corrupt_observation_file_is_refused_and_the_node_lives(harness, tmp_p
     assert harness.send_camera_info()
     good = write_observations(tmp_path / 'good.yaml', marks_pixels(20))
     assert set_one(harness.node, FILE, good).successful
-    assert harness.node._stored_observations().shape[0] == 20
+    assert harness.node.marks.stored().shape[0] == 20
     nested = tmp_path / 'nested.yaml'
     nested.write_text('[' * 1000 + ']' * 1000)
     huge = tmp_path / 'huge_int.yaml'
@@ -107,7 +108,7 @@ def test_a_corrupt_observation_file_is_refused_and_the_node_lives(harness, tmp_p
         assert not result.successful and why in result.reason, result.reason
         assert '\n' not in result.reason
         assert harness.node.get_parameter(FILE).value == good        # the old value kept
-    assert harness.node._stored_observations().shape[0] == 20
+    assert harness.node.marks.stored().shape[0] == 20
     assert triangulates_exactly(harness)
 
 
@@ -115,7 +116,7 @@ def test_setting_a_file_then_none_then_it_again_loads_its_marks_once(harness, tm
     path = write_observations(tmp_path / 'marks.yaml', marks_pixels(12))
     for value, stored in ((path, 12), ('', 0), (path, 12), (path, 12)):
         assert set_one(harness.node, FILE, value).successful
-        assert harness.node._stored_observations().shape[0] == stored
+        assert harness.node.marks.stored().shape[0] == stored
 
 
 def test_a_bad_file_in_the_params_file_is_reported_and_the_node_starts(tmp_path):
@@ -134,13 +135,13 @@ def test_a_large_file_loads_in_a_worker_and_a_bad_one_is_set_back(harness, tmp_p
     big = write_observations(tmp_path / 'big.yaml', marks_pixels(3000, seed=1))
     assert os.path.getsize(big) > SYNC_OBSERVATIONS_FILE_BYTES
     assert set_one(harness.node, FILE, big).successful
-    assert harness.wait_for(lambda: harness.node._stored_observations().shape[0] == 3000, 30)
+    assert harness.wait_for(lambda: harness.node.marks.stored().shape[0] == 3000, 30)
     broken = tmp_path / 'broken.yaml'
     broken.write_text(open(big).read().replace('marks:', 'markz:', 1))
     assert set_one(harness.node, FILE, str(broken)).successful     # checked in the worker
     assert harness.wait_for(lambda: harness.node.get_parameter(FILE).value == big, 30)
     assert harness.node.counts()['observation_files_rejected'] == 1
-    assert harness.node._stored_observations().shape[0] == 3000
+    assert harness.node.marks.stored().shape[0] == 3000
 
 
 # --------------------------------------------------------------------------
@@ -165,7 +166,7 @@ def test_one_bad_mark_does_not_block_the_correction(harness):
     harness.wait_for_subscribers(harness.observations_pub)
     harness.observations_pub.publish(observation_cloud(marks))
     assert harness.wait_for(lambda: harness.node.counts().get('marks_dropped.non_finite'))
-    assert harness.node._stored_observations().shape[0] == 29
+    assert harness.node.marks.stored().shape[0] == 29
     response = harness.call('correct_principal_points')
     assert response.success, response.message
     report = json.loads(response.message.split('\n', 1)[1])
@@ -188,7 +189,7 @@ def test_frames_keep_flowing_with_none_lost_while_a_long_correction_runs(tmp_pat
         marks += np.random.default_rng(4).normal(0.0, 0.05, marks.shape)
         h.wait_for_subscribers(h.observations_pub)
         h.observations_pub.publish(observation_cloud(marks))
-        assert h.wait_for(lambda: h.node._stored_observations().shape[0] == 100_000, 30)
+        assert h.wait_for(lambda: h.node.marks.stored().shape[0] == 100_000, 30)
         events = []
         h.client.create_subscription(ParameterEvent, '/parameter_events',
                                      lambda e: events.append(e), 100)
@@ -235,7 +236,7 @@ def test_the_correction_reports_totals_and_increments(harness):
     marks = marks_pixels(30, seed=3, offset_top=(3.0, -2.0))
     harness.wait_for_subscribers(harness.observations_pub)
     harness.observations_pub.publish(observation_cloud(marks))
-    assert harness.wait_for(lambda: harness.node._stored_observations().shape[0] == 30)
+    assert harness.wait_for(lambda: harness.node.marks.stored().shape[0] == 30)
     response = harness.call('correct_principal_points')
     summary, report = response.message.split('\n', 1)
     report = json.loads(report)
@@ -254,12 +255,12 @@ def test_the_correction_reports_totals_and_increments(harness):
 def test_bad_camera_info_does_not_veto_unrelated_parameters(harness):
     assert harness.send_camera_info()
     assert harness.send_camera_info({'right': camera_info(0.12, focal=720.0)})
-    assert harness.wait_for(lambda: harness.node._pair is None)
+    assert harness.wait_for(lambda: harness.node.pairs.pair is None)
     for name, value in (('max_range_m', 50.0), ('drop_invalid', True),
                         ('base_frame', 'rover')):
         result = set_one(harness.node, name, value)
         assert result.successful, result.reason
-    level, message = harness.node._status()
+    level, message = harness.node.status()
     assert 'focal lengths differ' in message
 
 
@@ -271,7 +272,7 @@ def test_moving_every_camera_in_one_request_works_like_ros2_param_load(harness):
     assert not set_one(harness.node, 'cameras.left.position', list(LEFT + [0.1, 0, 0])).successful
     results = call_set_parameters(harness, moved)
     assert [r.successful for r in results] == [True, True, True], results
-    assert harness.node._config.positions['left'][0] == pytest.approx(0.4)
+    assert harness.node.config.positions['left'][0] == pytest.approx(0.4)
     # A request with a bad value falls back to one by one: the good one is set.
     results = call_set_parameters(harness, [Parameter('max_range_m', value=60.0),
                                             Parameter('min_range_m', value=-1.0)])
@@ -286,7 +287,7 @@ def test_integers_for_floats_and_empty_lists_are_accepted(harness):
     empty = Parameter('cameras.left.principal_point_override', Parameter.Type.BOOL_ARRAY, [])
     results = call_set_parameters(harness, [empty])       # what `ros2 param set ... []` sends
     assert results[0].successful, results[0].reason
-    assert harness.node._config.principal_point_overrides['left'] is None
+    assert harness.node.config.principal_point_overrides['left'] is None
 
 
 def test_a_type_mistake_in_the_params_file_is_one_line(tmp_path):
@@ -300,7 +301,8 @@ def test_a_type_mistake_in_the_params_file_is_one_line(tmp_path):
     path = tmp_path / 'typo.yaml'
     path.write_text(yaml.safe_dump(params))
     result = subprocess.run(
-        [sys.executable, '-m', 'stereo_normal_ros.ros.node', '--ros-args', '--params-file',
+        [sys.executable, '-m', 'stereo_normal_ros.ros.triangulation_node', '--ros-args',
+         '--params-file',
          str(path)], capture_output=True, text=True, timeout=30)
     assert result.returncode == 1
     assert 'Traceback' not in result.stderr
@@ -327,12 +329,12 @@ def test_pixels_far_outside_the_image_are_invalid(harness):
 def test_rejected_camera_info_after_a_good_one_is_a_warning(harness):
     from diagnostic_msgs.msg import DiagnosticStatus
     assert harness.send_camera_info()
-    assert harness.node._status()[0] == DiagnosticStatus.OK
+    assert harness.node.status()[0] == DiagnosticStatus.OK
     bad = camera_info(0.12)
     bad.p[0] = -1.0
     harness.info_pubs['right'].publish(bad)
-    assert harness.wait_for(lambda: 'right' in harness.node._rejected_info)
-    level, message = harness.node._status()
+    assert harness.wait_for(lambda: 'right' in harness.node.pairs.rejected_info)
+    level, message = harness.node.status()
     assert level == DiagnosticStatus.WARN
     assert 'right/camera_info rejected' in message and 'using its last good one' in message
     assert '1 camera-info messages rejected' in message or 'camera-info messages rejected' \
@@ -347,9 +349,9 @@ def test_camera_info_rejected_before_any_good_one_says_so():
         bad.p[0] = -1.0
         h.wait_for_subscribers(h.info_pubs['left'])
         h.info_pubs['left'].publish(bad)
-        assert h.wait_for(lambda: 'left' in h.node._rejected_info)
-        assert 'left/camera_info rejected' in h.node._status()[1]
-        assert 'none accepted yet' in h.node._status()[1]
+        assert h.wait_for(lambda: 'left' in h.node.pairs.rejected_info)
+        assert 'left/camera_info rejected' in h.node.status()[1]
+        assert 'none accepted yet' in h.node.status()[1]
     finally:
         h.close()
 
@@ -362,9 +364,9 @@ def test_drop_warnings_are_throttled_per_reason(harness, monkeypatch):
             logged.append(text)
         error = warn
     monkeypatch.setattr(harness.node, 'get_logger', lambda: Logger())
-    harness.node._drop('missing_field', 'a')
-    harness.node._drop('missing_field', 'b')
-    harness.node._drop('wrong_datatype', 'c')
+    harness.node.reporter.drop('missing_field', 'a')
+    harness.node.reporter.drop('missing_field', 'b')
+    harness.node.reporter.drop('wrong_datatype', 'c')
     assert [t.split(': ')[-1] for t in logged] == ['a', 'c']
 
 
@@ -410,7 +412,7 @@ def test_numpy_warnings_go_to_the_ros_logger():
 # Signals
 # --------------------------------------------------------------------------
 
-def _start_node(extra=(), module='stereo_normal_ros.ros.node', up=b'triangulating'):
+def _start_node(extra=(), module='stereo_normal_ros.ros.triangulation_node', up=b'triangulating'):
     """Start a node in a process group of its own; return it once it is up."""
     process = subprocess.Popen(
         [sys.executable, '-m', module, '--ros-args', '--params-file',
@@ -495,12 +497,12 @@ def test_a_best_effort_keypoint_publisher_is_reported_on_diagnostics(harness):
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import PointCloud2
     assert harness.send_camera_info()
-    assert harness.node._status()[0] == DiagnosticStatus.OK
+    assert harness.node.status()[0] == DiagnosticStatus.OK
     publisher = harness.client.create_publisher(PointCloud2, 'keypoint_pairs',
                                                 qos_profile_sensor_data)
-    assert harness.wait_for(lambda: harness.node._unmatched_writers(), 10)
-    level, message = harness.node._status()
+    assert harness.wait_for(lambda: harness.node.unmatched_writers(), 10)
+    level, message = harness.node.status()
     assert level == DiagnosticStatus.WARN
     assert '/keypoint_pairs: test_client publish(es) best effort' in message
     harness.client.destroy_publisher(publisher)
-    assert harness.wait_for(lambda: not harness.node._unmatched_writers(), 10)
+    assert harness.wait_for(lambda: not harness.node.unmatched_writers(), 10)

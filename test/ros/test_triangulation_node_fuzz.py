@@ -199,7 +199,7 @@ def test_the_node_survives_10000_random_malformed_inputs(tmp_path):
         node = h.node
         callbacks = {sub.topic_name.lstrip('/'): sub.callback for sub in node.subscriptions}
         serve = next(s.callback for s in node.services if s.srv_name.endswith('/set_parameters'))
-        names = [n for n in node._declared if not node.describe_parameter(n).read_only]
+        names = [n for n in node.declared if not node.describe_parameter(n).read_only]
         original = [node.get_parameter(n) for n in names]
         good_infos = {'left': camera_info(), 'right': camera_info(0.12), 'top': camera_info()}
         for camera, info in good_infos.items():
@@ -237,7 +237,7 @@ def test_the_node_survives_10000_random_malformed_inputs(tmp_path):
         assert result.successful, result.reason
         for camera, info in good_infos.items():
             callbacks[f'{camera}/camera_info'](info)
-        assert node._pair is not None, node._rig_status
+        assert node.pairs.pair is not None, node.pairs.rig_status
         truth = scene(300, np.random.default_rng(1))
         uv_left = pixels(truth, LEFT).astype(np.float32)
         uv_right = pixels(truth, RIGHT).astype(np.float32)
@@ -248,7 +248,7 @@ def test_the_node_survives_10000_random_malformed_inputs(tmp_path):
         [out] = [m for m in h.received if m.header.stamp.sec == 4000]
         got = np.frombuffer(out.data, dtype=np.float32).reshape(-1, 5)
         expected = np.empty((300, 3), dtype=np.float32)
-        triangulate(node._pair.rig, uv_left, uv_right, principal_point_1=(640.0, 360.0),
+        triangulate(node.pairs.pair.rig, uv_left, uv_right, principal_point_1=(640.0, 360.0),
                     principal_point_2=(640.0, 360.0), out=expected)
         np.testing.assert_array_equal(got[:, :3], expected)
         assert isinstance(out, PointCloud2) and CameraInfo is not None

@@ -1,66 +1,111 @@
-# SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
-# SPDX-License-Identifier: Apache-2.0
 """
-The node's configuration: parameters in, a validated frozen config out.
+The triangulation node's parameters and configuration: specs in, a frozen config out.
 
-Pure Python and numpy (no rclpy): the node hands :func:`config_from_parameters`
-a mapping of parameter names to values, and :func:`build_pair` the camera
-models of the triangulating pair, and trusts what comes back.
+Pure Python and numpy (no rclpy). :data:`PARAMETERS` describes every
+parameter the node declares (the rig's come from
+:mod:`stereo_normal_ros.ros.rig_config`); the node hands
+:func:`config_from_parameters` a mapping of parameter names to values, and
+:func:`build_pair` the camera models of the triangulating pair, and trusts
+what comes back.
 """
 
 from dataclasses import dataclass
 import math
 import types
+from typing import Mapping
 
 import numpy as np
 
 # In the core (the drift monitor shares it); re-exported for the node.
 from stereo_normal_ros.core.correction import pair_referenced_corrections
 from stereo_normal_ros.core.geometry import NormalStereoRig
+from stereo_normal_ros.ros.parameter_spec import check_ranges, ParameterSpec
+from stereo_normal_ros.ros.rig_config import frozen_vector, rig_cameras, RIG_PARAMETERS
 
-__all__ = ['NodeConfig', 'PairGeometry', 'build_pair', 'config_from_parameters',
-           'pair_referenced_corrections', 'principal_point', 'rig_cameras']
+__all__ = ['NODE_NAME', 'NodeConfig', 'PARAMETERS', 'PairGeometry', 'build_pair',
+           'config_from_parameters', 'pair_referenced_corrections', 'principal_point',
+           'rig_cameras']
 
+NODE_NAME = 'stereo_normal_triangulation'
 
-def _frozen_vector(value, size, name):
-    array = np.asarray(value, dtype=np.float64).reshape(-1)
-    if array.shape != (size,) or not np.all(np.isfinite(array)):
-        raise ValueError(f'{name} must be {size} finite numbers, got {list(np.ravel(value))}')
-    array.setflags(write=False)
-    return array
+_S = ParameterSpec
+_RIG = {spec.name: spec for spec in RIG_PARAMETERS}
 
-
-def rig_cameras(values):
-    """
-    Return ``(camera_names, triangulation_pair, {camera: position})``, validated.
-
-    What both nodes' configs read the same way: two or more distinct camera
-    names, a pair of two of them, and every camera's ``cameras.<name>.position``
-    (three finite numbers, metres; read-only float64 arrays).
-
-    Raises
-    ------
-    ValueError
-        Naming the parameter and what is wrong with it.
-
-    """
-    names = tuple(values.get('camera_names') or ())
-    if len(names) < 2:
-        raise ValueError(f'camera_names must name two or more cameras, got {list(names)}')
-    if len(set(names)) != len(names) or not all(names):
-        raise ValueError(f'camera_names must be distinct non-empty names, got {list(names)}')
-    pair = tuple(values.get('triangulation_pair') or ())
-    if len(pair) != 2 or pair[0] == pair[1] or not set(pair) <= set(names):
-        raise ValueError(f'triangulation_pair must name two different cameras of '
-                         f'camera_names {list(names)}, got {list(pair)}')
-    positions = {}
-    for name in names:
-        key = f'cameras.{name}.position'
-        if values.get(key) is None:
-            raise ValueError(f'parameter {key} is not set (the projection centre of camera '
-                             f'{name!r}, base frame, metres)')
-        positions[name] = _frozen_vector(values[key], 3, key)
-    return names, pair, positions
+#: Every parameter of the triangulation node, in declaration order (the
+#: per-camera ones, ``cameras.{camera}.*``, after the others).
+PARAMETERS = (
+    _S('base_frame', 'string', 'base_link',
+       'frame of the published points (the base frame the camera positions and axes are '
+       'given in)'),
+    _RIG['camera_names'],
+    _RIG['optical_axis'],
+    _RIG['image_x_axis'],
+    _RIG['triangulation_pair'],
+    _S('keypoints_rectified', 'bool', True,
+       'true: keypoints are rectified pixels (camera info P is used); false: raw pixels, '
+       'undistorted and rectified with K, D, R, P'),
+    _S('max_epipolar_error_px', 'double', 1.0,
+       'pairs whose mismatch across the base exceeds this are invalid, px', 0.0, 1e6),
+    _S('min_disparity_px', 'double', 0.0,
+       'pairs with a smaller (signed) disparity are invalid, px', 0.0, 1e6),
+    _S('min_range_m', 'double', 0.0,
+       'points closer than this along the optical axis are invalid (rover body, wrong '
+       'matches with a huge disparity), m', 0.0, 1e12),
+    _S('max_range_m', 'double', 100.0,
+       'points deeper than this along the optical axis are invalid, m', 1e-6, 1e12),
+    _S('image_margin_px', 'double', 1.0,
+       'pairs and tracks with a keypoint farther than this outside the image of camera '
+       'info (width x height) are invalid, px', 0.0, 1e9),
+    _S('drop_invalid', 'bool', False,
+       'true: leave invalid pairs out of points; false: publish them with x, y, z = NaN'),
+    _S('focal_length_tolerance', 'double', 1e-3,
+       'largest relative fx difference of the pair for it to count as normal', 0.0, 1.0),
+    _S('baseline_tolerance_m', 'double', 0.005,
+       'warn when the camera-info baseline (Tx, Ty of P) and the centres differ by more, m',
+       0.0, 1e6),
+    _RIG['normal_tolerance'],
+    _S('keypoint_qos_depth', 'integer', 10,
+       'history depth of the reliable keypoint_pairs subscription and of the points '
+       'publisher (a recorder may fall as far behind)', 1, 100000, read_only=True),
+    _S('reference_observations_file', 'string', '',
+       'YAML file of reference observations (the correct-principal-points format) whose '
+       'marks are in the store; changing it replaces them, empty: none'),
+    _S('correction_iterations', 'integer', 3,
+       'Gauss-Newton iterations of the principal-point correction after the first step',
+       0, 100),
+    _S('correction_report_file', 'string', '',
+       'where ~/correct_principal_points writes its full JSON report (per-mark residuals, '
+       'singular values, verification); empty: nowhere'),
+    _S('diagnostics_period_s', 'double', 1.0, 'period of /diagnostics, s', 0.01, 3600.0,
+       read_only=True),
+    # Tracks over every camera, covariance, the principal-point drift monitor.
+    _S('max_track_residual_px', 'double', 1.0,
+       'tracks whose RMS residual per degree of freedom exceeds this are invalid, px',
+       1e-6, 1e6),
+    _S('publish_covariance', 'bool', False,
+       'true: points and track_points carry float32 cov_xx, cov_xy, cov_xz, cov_yy, '
+       'cov_yz, cov_zz (m^2, base frame)'),
+    _S('pixel_noise_px', 'double', 0.3,
+       'standard deviation of the keypoint noise per coordinate, for the covariance, px',
+       1e-6, 1e3),
+    # The low end is the drift monitor's DRIFT_MIN_TRACKS (ros/tracks.py).
+    _S('drift_window_tracks', 'integer', 5000,
+       'the drift monitor estimates principal-point offsets from this many recent tracks '
+       'seen by three or more cameras', 100, 1000000),
+    _S('drift_warn_px', 'double', 1.0,
+       'diagnostics warn when a principal-point offset exceeds this by 3 standard errors, px',
+       0.0, 1e3),
+    _S('correction_source', 'string', 'marks',
+       'observations of ~/correct_principal_points: marks (reference_observations), '
+       'tracks (the drift window of keypoint_tracks) or both'),
+    _RIG['cameras.{camera}.position'],
+    _S('cameras.{camera}.principal_point_override', 'double_array', [math.nan],
+       'principal point of camera {camera} to use instead of camera info, [cx, cy] px; [] '
+       '(or [nan]): use camera info'),
+    _S('cameras.{camera}.principal_point_correction', 'double_array', [0.0, 0.0],
+       'offset added to the principal point of camera {camera}, [dx, dy] px (set by '
+       '~/correct_principal_points)'),
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -110,14 +155,15 @@ class NodeConfig:
     principal_point_corrections: types.MappingProxyType
     correction_iterations: int
     reference_observations_file: str
+    correction_report_file: str
 
-    def anchors(self):
+    def anchors(self) -> np.ndarray:
         """Return the centres projected onto the image plane axes (n, 2), metres."""
         axes = np.stack([self.image_x_axis, self.image_y_axis])
         return np.stack([axes @ self.positions[name] for name in self.camera_names])
 
 
-def config_from_parameters(values):
+def config_from_parameters(values: Mapping[str, object]) -> NodeConfig:
     """
     Build and validate the node config from parameter values.
 
@@ -138,6 +184,7 @@ def config_from_parameters(values):
         not normal (the base of a pair not orthogonal to the optical axis).
 
     """
+    check_ranges(PARAMETERS, values)
     names, pair, positions = rig_cameras(values)
     overrides, corrections = {}, {}
     for name in names:
@@ -145,9 +192,9 @@ def config_from_parameters(values):
         # Unset: [] or the declared default [nan] (a parameter cannot be None).
         override = list(values.get(key) or [])
         unset = not override or (len(override) == 1 and math.isnan(override[0]))
-        overrides[name] = None if unset else _frozen_vector(override, 2, key)
+        overrides[name] = None if unset else frozen_vector(override, 2, key)
         key = f'cameras.{name}.principal_point_correction'
-        corrections[name] = _frozen_vector(values.get(key) or [0.0, 0.0], 2, key)
+        corrections[name] = frozen_vector(values.get(key) or [0.0, 0.0], 2, key)
     tolerance = float(values['normal_tolerance'])
     # Validate the rig's geometry now (the focal length comes later from
     # camera info and does not affect it): every pair must be normal.
@@ -164,20 +211,13 @@ def config_from_parameters(values):
         except ValueError as exc:
             raise ValueError(f'cameras {names[0]!r} and {name!r}: {exc}') from None
     first = rigs[0]
-    limits = {}
-    for key in ('max_epipolar_error_px', 'min_disparity_px', 'min_range_m', 'max_range_m',
-                'focal_length_tolerance', 'baseline_tolerance_m', 'image_margin_px'):
-        limits[key] = float(values[key])
-        if not limits[key] >= 0.0:
-            raise ValueError(f'{key} must be >= 0, got {values[key]!r}')
-    if not limits['max_range_m'] > 0.0:
-        raise ValueError(f'max_range_m must be > 0, got {values["max_range_m"]!r}')
+    limits = {key: float(values[key]) for key in (
+        'max_epipolar_error_px', 'min_disparity_px', 'min_range_m', 'max_range_m',
+        'focal_length_tolerance', 'baseline_tolerance_m', 'image_margin_px')}
     if not limits['min_range_m'] < limits['max_range_m']:
         raise ValueError(f'min_range_m ({limits["min_range_m"]:g}) must be less than '
                          f'max_range_m ({limits["max_range_m"]:g})')
     iterations = int(values['correction_iterations'])
-    if iterations < 0:
-        raise ValueError(f'correction_iterations must be >= 0, got {iterations}')
     base_frame = str(values['base_frame'])
     if not base_frame:
         raise ValueError('base_frame must not be empty')
@@ -192,6 +232,7 @@ def config_from_parameters(values):
         principal_point_corrections=types.MappingProxyType(corrections),
         correction_iterations=iterations,
         reference_observations_file=str(values.get('reference_observations_file') or ''),
+        correction_report_file=str(values.get('correction_report_file') or ''),
         **limits)
 
 
@@ -217,7 +258,7 @@ class PairGeometry:
     warnings: tuple
 
 
-def principal_point(config, name, model):
+def principal_point(config: NodeConfig, name: str, model: object) -> np.ndarray:
     """
     Return the principal point (2,) px of camera ``name``.
 
@@ -234,7 +275,8 @@ def principal_point(config, name, model):
     return base + config.principal_point_corrections[name]
 
 
-def build_pair(config, left_model, right_model):
+def build_pair(config: NodeConfig, left_model: object,
+               right_model: object) -> PairGeometry:
     """
     Build the triangulating pair from the config and the pair's camera models.
 

@@ -13,7 +13,7 @@ from ros_harness import camera_info, Harness, keypoint_cloud, LEFT, pixels, RIGH
 from sensor_msgs.msg import PointCloud2, PointField
 
 from stereo_normal_ros.ros.conversions import read_keypoint_pairs
-from stereo_normal_ros.ros.node import NODE_NAME, POINT_FIELDS
+from stereo_normal_ros.ros.triangulation_node import NODE_NAME, POINT_FIELDS
 
 
 @pytest.fixture
@@ -116,12 +116,12 @@ def test_bad_camera_info_and_a_non_normal_pair_publish_nothing_wrong(harness):
     zero = camera_info(focal=0.0)
     assert not harness.send_camera_info({'left': zero}, timeout=1.0)
     assert harness.node.counts()['dropped.bad_camera_info'] >= 1
-    assert harness.node._pair is None
+    assert harness.node.pairs.pair is None
     # Focal lengths differ by 5 %: not a normal pair.
     assert harness.send_camera_info({'left': camera_info(), 'right': camera_info(
         0.12, focal=735.0)})
-    assert harness.node._pair is None
-    assert 'not a normal pair: focal lengths differ' in harness.node._rig_status
+    assert harness.node.pairs.pair is None
+    assert 'not a normal pair: focal lengths differ' in harness.node.pairs.rig_status
     truth = scene(5)
     assert harness.send_pairs(keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT)),
                               timeout=1.0) == []
@@ -165,7 +165,7 @@ def test_correction_service_recovers_the_top_camera_offset(harness):
     offset = np.array([3.0, -2.0])
     harness.wait_for_subscribers(harness.observations_pub)
     harness.observations_pub.publish(_observation_cloud(marks, offset))
-    assert harness.wait_for(lambda: harness.node._stored_observations().shape[0] == 30)
+    assert harness.wait_for(lambda: harness.node.marks.stored().shape[0] == 30)
     response = harness.call('correct_principal_points')
     assert response.success, response.message
     summary, report = response.message.split('\n', 1)
@@ -177,7 +177,7 @@ def test_correction_service_recovers_the_top_camera_offset(harness):
     applied = harness.node.get_parameter('cameras.top.principal_point_correction').value
     np.testing.assert_allclose(applied, offset, atol=1e-3)
     assert harness.call('clear_observations').message == 'cleared 30 reference marks'
-    assert harness.node._stored_observations().shape[0] == 0
+    assert harness.node.marks.stored().shape[0] == 0
 
 
 def test_graph_shows_the_interface_like_ros2_topic_and_node_info(harness):
@@ -251,7 +251,7 @@ def test_observations_load_from_a_file_in_the_correction_format(tmp_path):
     path.write_text(__import__('yaml').safe_dump(document))
     h = Harness({'reference_observations_file': str(path)})
     try:
-        stored = h.node._stored_observations()
+        stored = h.node.marks.stored()
         assert stored.shape == (12, 3, 2)
         np.testing.assert_allclose(stored[:, 2], pixels(marks, TOP), atol=1e-9)
     finally:
@@ -277,7 +277,7 @@ def test_correction_with_too_few_marks_fails_with_the_reason(harness):
     marks = np.array([[5.0, 0.3, 0.2], [7.0, -0.5, 0.6]])
     harness.wait_for_subscribers(harness.observations_pub)
     harness.observations_pub.publish(_observation_cloud(marks, np.zeros(2)))
-    assert harness.wait_for(lambda: harness.node._stored_observations().shape[0] == 2)
+    assert harness.wait_for(lambda: harness.node.marks.stored().shape[0] == 2)
     response = harness.call('correct_principal_points')
     assert not response.success
     assert response.message.startswith('correction failed: ') and 'marks' in response.message
@@ -326,8 +326,8 @@ def test_raw_keypoints_are_undistorted_and_rectified_with_camera_info():
 def test_a_camera_info_baseline_that_disagrees_with_the_centres_is_warned_about(harness):
     assert harness.send_camera_info({'left': camera_info(), 'right': camera_info(0.15),
                                      'top': camera_info()})
-    assert harness.wait_for(lambda: harness.node._pair is not None)
-    [warning] = harness.node._pair.warnings
+    assert harness.wait_for(lambda: harness.node.pairs.pair is not None)
+    [warning] = harness.node.pairs.pair.warnings
     assert 'camera info baseline |(Tx, Ty)| = 0.1500 m' in warning
     assert '(0.1200 m apart)' in warning
     # A warning, not an error: the configured centres are used.
@@ -364,7 +364,7 @@ def test_queued_clouds_are_answered_in_order_up_to_the_depth_per_executor_round(
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from ros_harness import config_parameters
-    from stereo_normal_ros.ros.node import TriangulationNode
+    from stereo_normal_ros.ros.triangulation_node import TriangulationNode
 
     depth = 6
     context = rclpy.Context()

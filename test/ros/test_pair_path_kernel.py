@@ -7,7 +7,7 @@ import pytest
 from ros_harness import Harness, keypoint_cloud, pixels
 
 from stereo_normal_ros.core import kernels
-from stereo_normal_ros.ros import node as node_module
+from stereo_normal_ros.ros import pair_path
 
 LEFT = np.array([0.30, 0.06, 0.80])
 RIGHT = np.array([0.30, -0.06, 0.80])
@@ -31,7 +31,7 @@ def _published_and_expected(harness):
     [out] = harness.send_pairs(msg)
     expected = np.empty((uv_left.shape[0], 5), dtype=np.float32)
     counts = kernels.triangulate_records(
-        harness.node._kernel, np.hstack([uv_left, uv_right]).astype(np.float32), expected,
+        harness.node.pairs.kernel, np.hstack([uv_left, uv_right]).astype(np.float32), expected,
         backend='numpy')
     return bytes(out.data), expected.tobytes(), counts
 
@@ -44,7 +44,7 @@ def harness():
 
 
 def test_the_node_publishes_the_numpy_reference_bytes(harness):
-    assert harness.node._backend is None and kernels.default_backend() == 'numba'
+    assert harness.node.pairs.backend is None and kernels.default_backend() == 'numba'
     published, expected, counts = _published_and_expected(harness)
     assert published == expected
     node_counts = harness.node.counts()
@@ -56,10 +56,10 @@ def test_the_node_publishes_the_numpy_reference_bytes(harness):
 def test_a_failing_numba_kernel_leaves_the_node_on_numpy(monkeypatch):
     def broken():
         raise RuntimeError('no compiler here')
-    monkeypatch.setattr(node_module, 'warm_up', broken)
+    monkeypatch.setattr(pair_path, 'warm_up', broken)
     harness = Harness()
     try:
-        assert harness.node._backend == 'numpy'
+        assert harness.node.pairs.backend == 'numpy'
         published, expected, _ = _published_and_expected(harness)
         assert published == expected
     finally:
