@@ -79,7 +79,7 @@ class MatcherNode(NodeShell):
 
     @property
     def config(self) -> MatcherNodeConfig:
-        """The node's current config."""
+        """Return the node's current config."""
         return self.matching.config
 
     def stage_parameters(self, values: dict) -> MatcherNodeConfig:

@@ -1,3 +1,5 @@
+# SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
+# SPDX-License-Identifier: Apache-2.0
 """
 The triangulation node's parameters and configuration: specs in, a frozen config out.
 

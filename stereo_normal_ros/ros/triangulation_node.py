@@ -119,7 +119,7 @@ class TriangulationNode(NodeShell):
 
     @property
     def config(self) -> NodeConfig:
-        """The node's current config (a NodeConfig)."""
+        """Return the node's current config."""
         return self.pairs.config
 
     def warm_up_kernel(self) -> None:
