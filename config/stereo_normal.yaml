@@ -5,9 +5,11 @@
 # x forward, y left, z up), 12 cm base, 0.8 m above the ground, plus a third
 # camera above the pair used for principal-point correction. All centres lie
 # in one plane orthogonal to the optical axis, so every pair is normal.
-stereo_normal_triangulation:
+#
+# The rig is given once, for every node (rclpy applies the /** section to
+# each node started with this file); each node's section holds its own keys.
+/**:
   ros__parameters:
-    base_frame: base_link
     camera_names: [left, right, top]
     cameras:
       left:
@@ -19,6 +21,11 @@ stereo_normal_triangulation:
     optical_axis: [1.0, 0.0, 0.0]           # camera z (forward) in base_link
     image_x_axis: [0.0, -1.0, 0.0]          # camera x (right) in base_link
     triangulation_pair: [left, right]
+    normal_tolerance: 0.000001              # |cos| base vs axis
+
+stereo_normal_triangulation:
+  ros__parameters:
+    base_frame: base_link
     keypoints_rectified: true
     max_epipolar_error_px: 1.0
     min_disparity_px: 0.0
@@ -28,7 +35,6 @@ stereo_normal_triangulation:
     drop_invalid: false
     focal_length_tolerance: 0.001           # relative fx mismatch allowed in a pair
     baseline_tolerance_m: 0.005             # camera-info baseline vs centres: warn beyond
-    normal_tolerance: 0.000001              # |cos| base vs axis
     keypoint_qos_depth: 10
     reference_observations_file: ''
     correction_iterations: 3
@@ -43,22 +49,9 @@ stereo_normal_triangulation:
     correction_source: marks                # marks, tracks or both
 
 # The keypoint matcher in front of it (stereo_pipeline.launch.py starts both
-# from this file). Its rig keys (camera_names, cameras.<name>.position,
-# optical_axis, image_x_axis, triangulation_pair) must be the triangulation
-# node's; the suite checks that they are.
+# from this file); its rig is the /** section's.
 stereo_keypoint_matcher:
   ros__parameters:
-    camera_names: [left, right, top]
-    cameras:
-      left:
-        position: [0.30, 0.06, 0.80]
-      right:
-        position: [0.30, -0.06, 0.80]
-      top:
-        position: [0.30, 0.0, 0.92]
-    optical_axis: [1.0, 0.0, 0.0]
-    image_x_axis: [0.0, -1.0, 0.0]
-    triangulation_pair: [left, right]
     detector: orb                           # orb, sift or akaze
     max_features: 2000                      # per image, after grid bucketing
     grid_columns: 8

@@ -15,8 +15,8 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from stereo_normal_ros.ros.conversions import make_point_cloud
+from stereo_normal_ros.ros.parameter_file import flat_parameters, load_node_parameters
 from stereo_normal_ros.ros.triangulation_node import NODE_NAME, TriangulationNode
-import yaml
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'stereo_normal.yaml'
 FOCAL_PX = 700.0
@@ -41,16 +41,7 @@ def scene(count=200, seed=0):
 
 def config_parameters(overrides=None):
     """Return the default config's parameters as rclpy Parameters, with overrides."""
-    values = yaml.safe_load(CONFIG.read_text())[NODE_NAME]['ros__parameters']
-    flat = {}
-
-    def walk(prefix, node):
-        for key, value in node.items():
-            if isinstance(value, dict):
-                walk(f'{prefix}{key}.', value)
-            else:
-                flat[prefix + key] = value
-    walk('', values)
+    flat = flat_parameters(load_node_parameters(CONFIG, NODE_NAME))
     flat.update(overrides or {})
     return [Parameter(k, value=v) for k, v in flat.items()]
 

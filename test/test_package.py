@@ -302,17 +302,16 @@ def test_launch_file_has_the_canonical_jazzy_form():
 
 def test_default_config_is_a_parameter_file_for_the_node():
     config = yaml.safe_load((PACKAGE_ROOT / 'config' / 'stereo_normal.yaml').read_text())
-    assert list(config) == ['stereo_normal_triangulation', 'stereo_keypoint_matcher']
-    params = config['stereo_normal_triangulation']['ros__parameters']
+    # The rig once, for every node (/**), then each node's own keys.
+    assert list(config) == ['/**', 'stereo_normal_triangulation', 'stereo_keypoint_matcher']
+    params = config['/**']['ros__parameters']
     for name in params['camera_names']:
         assert len(params['cameras'][name]['position']) == 3
     assert params['triangulation_pair'][0] in params['camera_names']
     assert params['triangulation_pair'][1] in params['camera_names']
-    # The matcher's copy of the rig is the triangulation node's.
-    matcher = config['stereo_keypoint_matcher']['ros__parameters']
-    for key in ('camera_names', 'cameras', 'optical_axis', 'image_x_axis',
-                'triangulation_pair'):
-        assert matcher[key] == params[key], key
+    for node in ('stereo_normal_triangulation', 'stereo_keypoint_matcher'):
+        own = config[node]['ros__parameters']
+        assert not set(own) & set(params), node
 
 
 def _launch_nodes(path):

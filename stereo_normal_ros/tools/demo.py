@@ -45,6 +45,7 @@ import time
 
 import numpy as np
 
+from stereo_normal_ros.ros.parameter_file import node_parameters
 from stereo_normal_ros.tools.arguments import positive_int
 from stereo_normal_ros.tools.demo_tracks import TrackSteps
 from stereo_normal_ros.tools.dependencies import require
@@ -187,14 +188,10 @@ def _first_line(text):
 # --------------------------------------------------------------------------
 
 def _node_section(config):
-    """Return the node's ``ros__parameters`` of a parameter file."""
+    """Return the node's ``ros__parameters`` of a parameter file (``/**`` merged in)."""
     with open(config, encoding='utf-8') as stream:
         document = yaml.safe_load(stream)
-    for key in (NODE_NAME, '/' + NODE_NAME, '/**'):
-        section = document.get(key) if isinstance(document, dict) else None
-        if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
-            return section['ros__parameters']
-    raise ValueError(f'{config} has no "{NODE_NAME}: ros__parameters:" section')
+    return node_parameters(document, NODE_NAME, source=str(config))
 
 
 def _write_node_parameters(config, node_name, path):

@@ -33,14 +33,13 @@ never rclpy's node machinery.
 
 from dataclasses import dataclass
 import math
-import pathlib
 
 import numpy as np
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 from stereo_normal_ros.core.geometry import NormalStereoRig
 from stereo_normal_ros.ros.conversions import KEYPOINT_PAIR_FIELDS, make_point_cloud
-import yaml
+from stereo_normal_ros.ros.parameter_file import load_node_parameters as read_node_parameters
 
 __all__ = [
     'DEFAULT_MARK_NOISE_PX',
@@ -103,8 +102,9 @@ def load_node_parameters(path):
     ----------
     path : str or pathlib.Path
         A parameter file with the keys under
-        ``stereo_normal_triangulation: ros__parameters:`` (or ``/**`` or
-        ``/stereo_normal_triangulation``).
+        ``stereo_normal_triangulation: ros__parameters:`` (or
+        ``/stereo_normal_triangulation``) and ``/**`` (merged as rclpy does,
+        :func:`stereo_normal_ros.ros.parameter_file.node_parameters`).
 
     Returns
     -------
@@ -119,17 +119,7 @@ def load_node_parameters(path):
         If it is not YAML or holds no parameters for the node.
 
     """
-    text = pathlib.Path(path).read_text(encoding='utf-8')
-    try:
-        document = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValueError(f'{path} is not valid YAML: {exc}') from None
-    if isinstance(document, dict):
-        for key in (NODE_NAME, '/' + NODE_NAME, '/**'):
-            section = document.get(key)
-            if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
-                return section['ros__parameters']
-    raise ValueError(f'{path} has no "{NODE_NAME}: ros__parameters:" section')
+    return read_node_parameters(path, NODE_NAME)
 
 
 @dataclass(frozen=True, eq=False)

@@ -206,19 +206,47 @@ def test_three_cameras_publish_keypoint_tracks():
     assert not msg.is_dense       # NaN where a camera did not see the feature
 
 
+def test_a_set_parameters_request_is_judged_as_one_change(pipeline):
+    from rcl_interfaces.srv import SetParameters
+    client = pipeline.client.create_client(SetParameters, f'/{NODE_NAME}/set_parameters')
+    assert client.wait_for_service(timeout_sec=10.0)
+
+    def call(parameters):
+        future = client.call_async(SetParameters.Request(
+            parameters=[p.to_parameter_msg() for p in parameters]))
+        assert pipeline.wait_for(future.done, 10.0)
+        return future.result().results
+    # One by one, min_disparity_px 300 is above the old max (256): refused.
+    # As one request, as the triangulation node takes it, the pair is consistent.
+    results = call([Parameter('min_disparity_px', value=300.0),
+                    Parameter('max_disparity_px', value=400.0)])
+    assert [r.successful for r in results] == [True, True]
+    matcher = pipeline.matcher.config.matcher
+    assert (matcher.min_disparity_px, matcher.max_disparity_px) == (300.0, 400.0)
+    # An integer where a float is declared, as ros2 param set sends one.
+    [result] = call([Parameter('max_row_difference_px', value=2)])
+    assert result.successful
+    assert pipeline.matcher.get_parameter('max_row_difference_px').value == 2.0
+    # A request that is wrong as a whole falls back to one by one.
+    results = call([Parameter('ratio', value=0.5), Parameter('detector', value='surf')])
+    assert [r.successful for r in results] == [True, False]
+    assert pipeline.matcher.config.matcher.ratio == 0.5
+    pipeline.client.destroy_client(client)
+
+
 def test_integers_for_floats_are_accepted_and_a_type_mistake_is_one_line(tmp_path):
     import subprocess
     import sys
 
     import yaml
-    params = yaml.safe_load((CONFIG_DIR / 'stereo_normal.yaml').read_text())
-    matcher = params[NODE_NAME]['ros__parameters']
+    from stereo_normal_ros.ros.parameter_file import load_node_parameters
+    matcher = load_node_parameters(CONFIG_DIR / 'stereo_normal.yaml', NODE_NAME)
     # Integers where floats are meant: what a hand-written params file says.
     matcher['max_disparity_px'] = 200
     for camera, position in {'left': [1, 1, 1], 'right': [1, -1, 1], 'top': [1, 0, 2]}.items():
         matcher['cameras'][camera]['position'] = position
     good = tmp_path / 'integers.yaml'
-    good.write_text(yaml.safe_dump({NODE_NAME: params[NODE_NAME]}))
+    good.write_text(yaml.safe_dump({NODE_NAME: {'ros__parameters': matcher}}))
     code = ('import sys, rclpy; from stereo_normal_ros.ros.matcher_node import MatcherNode; '
             'rclpy.init(args=sys.argv); node = MatcherNode(); '
             "print(node.get_parameter('max_disparity_px').value, "
@@ -229,7 +257,7 @@ def test_integers_for_floats_are_accepted_and_a_type_mistake_is_one_line(tmp_pat
     assert '200.0 [1.0, 1.0, 1.0]' in result.stdout
     matcher['ratio'] = 'high'
     bad = tmp_path / 'typo.yaml'
-    bad.write_text(yaml.safe_dump({NODE_NAME: params[NODE_NAME]}))
+    bad.write_text(yaml.safe_dump({NODE_NAME: {'ros__parameters': matcher}}))
     result = subprocess.run(
         [sys.executable, '-m', 'stereo_normal_ros.ros.matcher_node', '--ros-args',
          '--params-file', str(bad)], capture_output=True, text=True, timeout=60)

@@ -93,7 +93,7 @@ def test_images_to_points_through_both_nodes_match_the_ground_truth(pair):
     pipeline = _run_pipeline(pair)
     try:
         assert pipeline.send_camera_info(
-            _infos(pair), lambda: pipeline.triangulation._pair is not None)
+            _infos(pair), lambda: pipeline.triangulation.pairs.pair is not None)
         [pairs_msg] = pipeline.send_images({'left': pair.left, 'right': pair.right},
                                            stamp_ns=10 ** 9)
         assert pipeline.wait_for(lambda: pipeline.count('points') == 1)
@@ -137,7 +137,7 @@ def test_plain_opencv_matches_through_the_triangulation_node_match_the_ground_tr
     pipeline = Pipeline(None, params)
     try:
         assert pipeline.send_camera_info(
-            _infos(pair), lambda: pipeline.triangulation._pair is not None)
+            _infos(pair), lambda: pipeline.triangulation.pairs.pair is not None)
         from ros_harness import keypoint_cloud
         pipeline.wait_for_subscribers(pipeline.pairs_pub)
         pipeline.pairs_pub.publish(keypoint_cloud(uv_left, uv_right, stamp_ns=7))

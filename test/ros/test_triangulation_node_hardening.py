@@ -19,6 +19,7 @@ from ros_harness import (
     camera_info, CONFIG, Harness, keypoint_cloud, LEFT, pixels, RIGHT, scene, TOP)
 from std_msgs.msg import Header
 from stereo_normal_ros.ros.conversions import camera_model_from_info, make_point_cloud
+from stereo_normal_ros.ros.parameter_file import load_node_parameters
 from stereo_normal_ros.ros.reference_marks import screen_marks, SYNC_OBSERVATIONS_FILE_BYTES
 from stereo_normal_ros.ros.runtime import route_warnings_to
 from stereo_normal_ros.ros.triangulation_config import (
@@ -363,7 +364,7 @@ def test_drop_warnings_are_throttled_per_reason(harness, monkeypatch):
         def warn(self, text):
             logged.append(text)
         error = warn
-    monkeypatch.setattr(harness.node, 'get_logger', lambda: Logger())
+    monkeypatch.setattr(harness.node.reporter, 'logger', Logger())
     harness.node.reporter.drop('missing_field', 'a')
     harness.node.reporter.drop('missing_field', 'b')
     harness.node.reporter.drop('wrong_datatype', 'c')
@@ -371,7 +372,7 @@ def test_drop_warnings_are_throttled_per_reason(harness, monkeypatch):
 
 
 def test_a_vertical_pair_with_ty_in_camera_info_gets_no_baseline_warning():
-    params = yaml.safe_load(CONFIG.read_text())[NODE_NAME]['ros__parameters']
+    params = load_node_parameters(CONFIG, NODE_NAME)
     values = {k: v for k, v in params.items() if k != 'cameras'}
     for name, entry in params['cameras'].items():
         values[f'cameras.{name}.position'] = entry['position']
