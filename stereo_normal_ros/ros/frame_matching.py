@@ -105,7 +105,7 @@ class FrameMatcher:
 
     # -- inputs -----------------------------------------------------------
 
-    def camera_info(self, msg: object, camera: str) -> None:
+    def on_camera_info(self, msg: object, camera: str) -> None:
         """Take a camera's principal point from its camera info."""
         try:
             model = camera_model_from_info(msg)

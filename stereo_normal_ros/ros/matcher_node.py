@@ -67,7 +67,7 @@ class MatcherNode(NodeShell):
                 qos_overriding_options=overrides)
             self.create_subscription(
                 CameraInfo, f'{camera}/camera_info',
-                lambda msg, camera=camera: guarded(self.matching.camera_info, msg, camera),
+                lambda msg, camera=camera: guarded(self.matching.on_camera_info, msg, camera),
                 qos_profile_sensor_data, event_callbacks=quiet)
         self.accept_parameter_updates()
         self.start_diagnostics(self._publish_diagnostics)

@@ -115,13 +115,19 @@ class Reporter:
                             f'dropped a {self._drop_noun} ({reason}): {text}')
 
     def guarded(self, callback: Callable, *args: object) -> None:
-        """Run a subscription callback; count and log what goes wrong, never raise."""
+        """
+        Run a subscription callback; count and log what goes wrong, never raise.
+
+        The line names the callback as the node's own (``_on_keypoints``
+        for a handler's ``on_keypoints``).
+        """
         try:
             callback(*args)
         except Exception as exc:    # noqa: B902 - a message must never kill the node
             self.counts['dropped.internal_error'] += 1
-            self.warn_throttled(f'internal_error.{callback.__name__}',
-                                f'{callback.__name__} failed: {exc!r}', error=True)
+            name = '_' + callback.__name__.lstrip('_')
+            self.warn_throttled(f'internal_error.{name}', f'{name} failed: {exc!r}',
+                                error=True)
 
 
 def shutdown_line(counts: dict) -> str:
