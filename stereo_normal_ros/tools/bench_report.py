@@ -99,7 +99,7 @@ _PROFILE_FUNCTIONS = {
     'triangulate': (('kernels.py', 'triangulate_records'),),
     'build': (('cdr.py', 'serialized'),),
     'publish': (('publisher.py', 'publish'),),
-    'node_callback': (('node.py', '_on_keypoints'),),
+    'node_callback': (('pair_path.py', 'on_keypoints'),),
     'relay_callback': (('bench_relay.py', 'relay'),),
     'spin_once': (('executors.py', '_spin_once_impl'),),
     'wait': (('', 'wait'),),
