@@ -14,9 +14,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
-from stereo_normal_ros.ros.node import NODE_NAME, TriangulationNode
+from stereo_normal_ros.ros.parameter_file import flat_parameters, load_node_parameters
 from stereo_normal_ros.ros.pointcloud import make_point_cloud
-import yaml
+from stereo_normal_ros.ros.triangulation_node import NODE_NAME, TriangulationNode
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'stereo_normal.yaml'
 FOCAL_PX = 700.0
@@ -41,16 +41,7 @@ def scene(count=200, seed=0):
 
 def config_parameters(overrides=None):
     """Return the default config's parameters as rclpy Parameters, with overrides."""
-    values = yaml.safe_load(CONFIG.read_text())[NODE_NAME]['ros__parameters']
-    flat = {}
-
-    def walk(prefix, node):
-        for key, value in node.items():
-            if isinstance(value, dict):
-                walk(f'{prefix}{key}.', value)
-            else:
-                flat[prefix + key] = value
-    walk('', values)
+    flat = flat_parameters(load_node_parameters(CONFIG, NODE_NAME))
     flat.update(overrides or {})
     return [Parameter(k, value=v) for k, v in flat.items()]
 
@@ -153,7 +144,7 @@ class Harness(SpunNodes):
             for name, info in infos.items():
                 self.info_pubs[name].publish(info)
             if self.wait_for(lambda: all(
-                    self.node._models.get(n) is not None for n in infos), 0.1):
+                    self.node.pairs.models.get(n) is not None for n in infos), 0.1):
                 return True
         return False
 

@@ -35,7 +35,7 @@ install_early_signal_handlers()
 
 def triangulation_node() -> int:
     """Run the triangulation node (executable ``triangulation_node``)."""
-    from stereo_normal_ros.ros.node import main
+    from stereo_normal_ros.ros.triangulation_node import main
     return main()
 
 

@@ -181,6 +181,6 @@ def _write_node_parameters(config: Union[str, pathlib.Path], node_name: str,
 def _start_node(params_path: pathlib.Path, log_path: pathlib.Path,
                 node_name: str) -> subprocess.Popen:
     """Start the node as `node_name` on `params_path`, its output going to `log_path`."""
-    return start_logged(['-m', 'stereo_normal_ros.ros.node', '--ros-args',
+    return start_logged(['-m', 'stereo_normal_ros.ros.triangulation_node', '--ros-args',
                          '-r', f'__node:={node_name}', '--params-file', str(params_path)],
                         log_path)

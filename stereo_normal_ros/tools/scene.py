@@ -39,7 +39,7 @@ from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 from numpy.typing import ArrayLike
 from stereo_normal_ros.core.geometry import NormalStereoRig
-import yaml
+from stereo_normal_ros.ros.parameter_file import load_node_parameters as read_node_parameters
 
 __all__ = [
     'DEFAULT_MARK_NOISE_PX',
@@ -96,8 +96,9 @@ def load_node_parameters(path: Union[str, pathlib.Path]) -> Dict[str, Any]:
     ----------
     path : str or pathlib.Path
         A parameter file with the keys under
-        ``stereo_normal_triangulation: ros__parameters:`` (or ``/**`` or
-        ``/stereo_normal_triangulation``).
+        ``stereo_normal_triangulation: ros__parameters:`` (or
+        ``/stereo_normal_triangulation``) and ``/**`` (merged as rclpy does,
+        :func:`stereo_normal_ros.ros.parameter_file.node_parameters`).
 
     Returns
     -------
@@ -112,17 +113,7 @@ def load_node_parameters(path: Union[str, pathlib.Path]) -> Dict[str, Any]:
         If it is not YAML or holds no parameters for the node.
 
     """
-    text = pathlib.Path(path).read_text(encoding='utf-8')
-    try:
-        document = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValueError(f'{path} is not valid YAML: {exc}') from None
-    if isinstance(document, dict):
-        for key in (NODE_NAME, '/' + NODE_NAME, '/**'):
-            section = document.get(key)
-            if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
-                return section['ros__parameters']
-    raise ValueError(f'{path} has no "{NODE_NAME}: ros__parameters:" section')
+    return read_node_parameters(path, NODE_NAME)
 
 
 @dataclass(frozen=True, eq=False)
