@@ -39,8 +39,13 @@ SPDX-License-Identifier: Apache-2.0
   <test_depend>python3-catkin-pkg-modules</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-skimage</test_depend>
+  <!-- test/test_docs.py builds doc/ with Sphinx (as rosdoc2 does). -->
+  <test_depend>python3-sphinx</test_depend>
+
+  <doc_depend>python3-sphinx</doc_depend>
 
   <export>
     <build_type>ament_python</build_type>
+    <rosdoc2>rosdoc2.yaml</rosdoc2>
   </export>
 </package>
