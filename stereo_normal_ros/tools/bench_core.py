@@ -9,12 +9,15 @@ before every call: the node's kernel (signed (18), epipolar error and the
 validity tests into 20-byte records; numba in two threads and in one, and
 the numpy reference), the paper's unsigned (18), ``cv2.triangulatePoints``
 with the equivalent projection matrices (plus the division out of
-homogeneous coordinates), and the memory floor: the kernel's traffic
-(16 bytes read, 20 written per pair) as plain copies in one and two
-threads. Prints points per second (medians of interleaved rounds) and the
-ratios to the two-thread floor and to OpenCV. Then three-view tracks of a
-three-camera rig (the n-view solver) against the pair, timed alternately,
-with the cost ratio per point.
+homogeneous coordinates), and the kernel's traffic (16 bytes read, 20
+written per pair) as plain copies in one and two threads. The memory floor
+is the fastest of these copies in the run, whichever it is. Prints points
+per second (medians of interleaved rounds) and the ratios to the floor and
+to OpenCV; the roofline (the kernel on cold and on warm data against the
+floor: memory- or arithmetic-bound, and what its operations cost); then
+three-view tracks of a three-camera rig (the n-view solver) against the
+pair, timed alternately, with the cost ratio per point. The first line
+names the machine: CPU model, cores, load average, date.
 
 Every method is one :class:`Row`; another method is one more row.
 """
@@ -22,7 +25,6 @@ Every method is one :class:`Row`; another method is one more row.
 from dataclasses import dataclass
 import json
 import os
-import platform
 import time
 import tracemalloc
 import typing
@@ -35,9 +37,11 @@ from stereo_normal_ros.core.geometry import NormalStereoRig, project, solution18
 from stereo_normal_ros.core.nview import NormalRig, project_tracks, triangulate_tracks
 from stereo_normal_ros.core.nview_kernels import (
     default_backend, TrackKernel, triangulate_track_records, warm_up)
+from stereo_normal_ros.tools import bench_roofline
 from stereo_normal_ros.tools.arguments import positive_int
 from stereo_normal_ros.tools.bench_memory import (
     CacheFlusher, last_level_cache_bytes, MemoryFloor)
+from stereo_normal_ros.tools.machine import machine_facts, machine_line
 
 #: Share of the pairs that are wrong matches (5 px off the epipolar line):
 #: the node's kernel then takes its counting path, as on real frames.
@@ -114,7 +118,9 @@ class Row(typing.NamedTuple):
     returns its largest error against the truth (m) or None. ``key`` names
     the figure ``<key>_points_per_s``; ``pairs`` says how many pairs one
     call handles ('all' or 'opencv'); ``repeat`` 'opencv' times the row
-    only ``--opencv-repeat`` times.
+    only ``--opencv-repeat`` times; ``copy`` marks a way to move the
+    kernel's traffic (16 B read, 20 B written per pair): the fastest of
+    them is the floor.
     """
 
     key: str
@@ -122,6 +128,7 @@ class Row(typing.NamedTuple):
     prepare: typing.Callable
     pairs: str = 'all'
     repeat: str = 'all'
+    copy: bool = False
 
 
 def _max_error(points, workload, rows=None):
@@ -204,14 +211,16 @@ def _opencv_row(workload):
 #: The rows, in the order they are reported. ``signed`` is the node's own
 #: path: the default backend, the default thread choice.
 ROWS = (
-    Row('floor_numpy', 'memory floor: numpy copy + fill, 1 thread', _floor_row(1, 'numpy')),
-    Row('floor_one_thread', 'memory floor: numba copy loop, 1 thread', _floor_row(1, 'copy')),
+    Row('floor_numpy', 'memory floor: numpy copy + fill, 1 thread', _floor_row(1, 'numpy'),
+        copy=True),
+    Row('floor_one_thread', 'memory floor: numba copy loop, 1 thread', _floor_row(1, 'copy'),
+        copy=True),
     Row('floor_two_threads', 'memory floor: numba copy loop, 2 threads',
-        _floor_row(2, 'copy')),
+        _floor_row(2, 'copy'), copy=True),
     Row('floor_records_one_thread', 'record-writing copy loop, 1 thread',
-        _floor_row(1, 'records')),
+        _floor_row(1, 'records'), copy=True),
     Row('floor_records_two_threads', 'record-writing copy loop, 2 threads',
-        _floor_row(2, 'records')),
+        _floor_row(2, 'records'), copy=True),
     Row('signed', "signed (18) + ε + validity, the node's kernel",
         _signed_row(None, None)),
     Row('signed_numba_one_thread', '  the same, numba, 1 thread', _signed_row('numba', 1)),
@@ -267,22 +276,25 @@ def run(points=1_000_000, repeat=7, opencv_repeat=1, seed=0, *, flush_bytes=None
     Run the benchmark on ``points`` pairs and return its figures as a dict.
 
     ``flush_bytes`` (default: twice the last-level cache) is written before
-    every timed call; 0 times warm caches.
+    every timed call; 0 times warm caches. The memory floor is the fastest
+    of the ``copy`` rows; the roofline times the kernel (and its variants,
+    :mod:`~stereo_normal_ros.tools.bench_roofline`) on warm data after them.
     """
+    machine = machine_facts()
     warm_up = kernels.warm_up()
     workload = Workload.build(points, seed, opencv_points)
     load_before = _load_average()
-    flusher = CacheFlusher(2 * last_level_cache_bytes() if flush_bytes is None
-                           else flush_bytes)
+    cache_bytes = last_level_cache_bytes()
+    flusher = CacheFlusher(2 * cache_bytes if flush_bytes is None else flush_bytes)
     times, errors = _time_rows(workload, rows, repeat, opencv_repeat, flusher)
     per_s = {}
     for row in rows:
         if row.key in times:
             count = workload.opencv_points if row.pairs == 'opencv' else points
             per_s[row.key] = count / float(np.median(times[row.key]))
-    floor_keys = [key for key in ('floor_two_threads', 'floor_numpy') if key in per_s]
-    floor = per_s[floor_keys[0]]
+    floor_key, floor = honest_floor(per_s, rows)
     figures = {
+        'machine_facts': machine,
         'points': points,
         'repeat': repeat,
         'cold_cache': flusher.nbytes > 0,
@@ -293,7 +305,8 @@ def run(points=1_000_000, repeat=7, opencv_repeat=1, seed=0, *, flush_bytes=None
     }
     figures.update({f'{key}_points_per_s': value for key, value in per_s.items()})
     figures['memory_floor_points_per_s'] = floor
-    figures['memory_floor'] = floor_keys[0]
+    figures['memory_floor'] = floor_key
+    figures['memory_floor_label'] = next(row.label for row in rows if row.key == floor_key)
     for key in ('solution18', 'signed', 'signed_numpy'):
         if key in per_s:
             figures[f'{key}_over_opencv'] = per_s[key] / per_s['opencv']
@@ -308,11 +321,55 @@ def run(points=1_000_000, repeat=7, opencv_repeat=1, seed=0, *, flush_bytes=None
         'max_error_m': errors,
         'kernel': warm_up,
         'load_average': [load_before, _load_average()],
-        'machine': f'{platform.processor() or platform.machine()}, {_cpu_count()} cores, '
+        'machine': f'{machine["cpu_model"]}, {machine["cores"]} cores, '
                    f'numpy {np.__version__}, OpenCV {cv2.__version__}',
     })
+    figures.update(roofline_figures(workload, figures, cache_bytes, repeat))
     figures.update(tracks_figures(points, repeat, seed))
     return figures
+
+
+def honest_floor(per_s, rows=ROWS):
+    """
+    Return ``(key, pairs per second)`` of the fastest copy row measured.
+
+    Every ``copy`` row moves the kernel's traffic, 16 bytes read and 20
+    written per pair, one way or another (numpy or numba, one thread or
+    two): the fastest of them in the run is what this machine can do, the
+    floor the kernel's share is taken against.
+    """
+    copies = {row.key: per_s[row.key] for row in rows if row.copy and row.key in per_s}
+    if not copies:
+        raise ValueError('no copy row was measured: no memory floor')
+    key = max(copies, key=copies.get)
+    return key, copies[key]
+
+
+def roofline_figures(workload, figures, cache_bytes, repeat):
+    """
+    Return the roofline figures: the kernel warm, its variants, the verdict.
+
+    ``roofline_cold_one_thread`` and ``roofline_cold_two_threads`` are the
+    kernel's rows of the table (the numpy reference's rate for both where
+    numba is missing); ``warm_*`` the same calls on cache-resident pairs
+    (:func:`bench_roofline.roofline`); ``roofline_bound`` 'memory' or
+    'arithmetic'; ``operation_cost_ns`` what each removed operation saves
+    per pair (one thread, warm, CPU time), largest first.
+    """
+    warm = bench_roofline.roofline(workload.pairs, workload.kernel, cache_bytes,
+                                   repeat=repeat)
+    numpy_rate = figures.get('signed_numpy_points_per_s')
+    result = dict(warm)
+    result['roofline_cold_one_thread_points_per_s'] = figures.get(
+        'signed_numba_one_thread_points_per_s', numpy_rate)
+    result['roofline_cold_two_threads_points_per_s'] = figures.get(
+        'signed_numba_two_threads_points_per_s', numpy_rate)
+    bound, reason = bench_roofline.verdict({**figures, **warm})
+    result['roofline_bound'] = bound
+    result['roofline_reason'] = reason
+    result['operation_cost_ns'] = {
+        variant.key: ns for variant, ns in bench_roofline.costs(warm)}
+    return result
 
 
 def _load_average():
@@ -419,10 +476,6 @@ def tracks_kernel_figures(points=1_000_000, repeat=7, seed=0, pair_kernel=None):
             'tracks_kernel_max_error_m': error}
 
 
-def _cpu_count():
-    return len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count()
-
-
 def _kernel_text(report):
     if report['backend'] != 'numba':
         return f'kernel: numpy ({report["reason"]})'
@@ -436,7 +489,8 @@ def format_report(figures, rows=ROWS):
     flush = (f'cold cache ({f["flush_bytes"] / 2 ** 20:,.0f} MiB written before every call)'
              if f['cold_cache'] else 'warm cache')
     lines = [
-        f'bench-core: {f["points"]:,} float32 pairs ({100 * f["wrong_match_share"]:.0f} % '
+        f'bench-core: {machine_line(f["machine_facts"])}',
+        f'  {f["points"]:,} float32 pairs ({100 * f["wrong_match_share"]:.0f} % '
         f'wrong matches), {flush}, median of {f["repeat"]} interleaved rounds',
         f'  {f["machine"]}; {_kernel_text(f["kernel"])}; load average '
         f'{f["load_average"][0]} before, {f["load_average"][1]} after',
@@ -455,11 +509,14 @@ def format_report(figures, rows=ROWS):
         if row.key == 'opencv':
             label += f', {f["opencv_points"]:,} pairs'
         lines.append(f'  {label:<56} {value / 1e6:>8.1f} M {100 * value / floor:>8.1f} % '
-                     f'{value / f["opencv_points_per_s"]:>8.0f}x')
+                     f'{value / f["opencv_points_per_s"]:>8.0f}x'
+                     + ('  <- floor' if row.key == f['memory_floor'] else ''))
     lines += [
-        f'  floor = {f["memory_floor"]}; signed (the node\'s): '
-        f'{100 * f["signed_fraction_of_floor"]:.1f} % of it, '
+        f'  floor = the fastest copy of 16 B read, 20 B written per pair: '
+        f'{f["memory_floor_label"]} ({f["memory_floor"]}), {floor / 1e6:.1f} M pairs/s; '
+        f'signed (the node\'s): {100 * f["signed_fraction_of_floor"]:.1f} % of it, '
         f'{f["signed_over_opencv"]:.0f}x OpenCV',
+        *roofline_report_lines(f),
         f'  peak extra memory of (18): {f["peak_extra_bytes"] / 2**20:.2f} MiB beyond its '
         f'{f["input_bytes"] / 2**20:.1f} MiB input and {f["output_bytes"] / 2**20:.1f} MiB '
         'output',
@@ -468,6 +525,32 @@ def format_report(figures, rows=ROWS):
     ]
     lines += tracks_report_lines(f)
     return '\n'.join(lines)
+
+
+def _million(value):
+    return 'n/a' if value is None else f'{value / 1e6:.1f} M'
+
+
+def roofline_report_lines(figures):
+    """Return the roofline line and, where the variants ran, the operations' costs."""
+    f = figures
+    lines = [
+        f'  roofline: kernel cold 1 thread {_million(f["roofline_cold_one_thread_points_per_s"])}'
+        f', 2 threads {_million(f["roofline_cold_two_threads_points_per_s"])}; warm '
+        f'({f["warm_bytes"] / 2 ** 20:.1f} MiB, cache-resident) 1 thread '
+        f'{_million(f.get("warm_one_thread_points_per_s"))}, 2 threads '
+        f'{_million(f.get("warm_two_threads_points_per_s"))}; floor '
+        f'{_million(f["memory_floor_points_per_s"])} -> {f["roofline_bound"]}-bound '
+        f'({f["roofline_reason"]})',
+    ]
+    complete = f.get('variant_complete_points_per_s')
+    if complete:
+        operations = {variant.key: variant.operation for variant in bench_roofline.VARIANTS}
+        lines.append(
+            f'  cost per pair, 1 thread warm, CPU time (the loop compiled here: '
+            f'{1e9 / complete:.2f} ns; saved without one operation): ' + ', '.join(
+                f'{operations[key]} {ns:.2f} ns' for key, ns in f['operation_cost_ns'].items()))
+    return lines
 
 
 def _run(args):
