@@ -22,7 +22,6 @@ and resized to 1280 x 720:
 import json
 import os
 import pathlib
-import platform
 import sys
 import tempfile
 import time
@@ -31,6 +30,7 @@ import cv2
 import numpy as np
 
 from stereo_normal_ros.tools.arguments import positive_int
+from stereo_normal_ros.tools.machine import machine_facts, machine_line
 
 _SIZES = {'real': None, '720p': (1280, 720)}
 _VARIANTS = (
@@ -195,13 +195,12 @@ def _command(args):
         print(f'bench-matcher FAILED: {exc}', file=sys.stderr)
         return 1
     result['load_average'] = list(os.getloadavg())
+    result['machine_facts'] = machine_facts()
     if args.json:
         print(json.dumps(result, indent=1))
         return 0
-    load = ', '.join(f'{value:.1f}' for value in os.getloadavg())
-    print(f'bench-matcher: Middlebury Motorcycle pair (and resized), {platform.machine()}, '
-          f'{os.cpu_count()} cores, load average {load} at the end, numpy {np.__version__}, '
-          f'OpenCV {cv2.__version__}')
+    print(f'bench-matcher: {machine_line(result["machine_facts"])} (at the end); Middlebury '
+          f'Motorcycle pair (and resized), numpy {np.__version__}, OpenCV {cv2.__version__}')
     print(f'matcher frame rate, one core (cv2.setNumThreads(1)), median of {args.repeat} '
           f'frames; a frame = both rgb8 images to grey, detect, match, refine:')
     print(f'  {"size":<9} {"variant":<27} {"ms/frame":>9} {"frames/s":>9} {"best ms":>8} '

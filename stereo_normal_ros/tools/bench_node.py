@@ -66,6 +66,7 @@ from stereo_normal_ros.tools.bench_report import (
 from stereo_normal_ros.tools.bench_soak import (
     DEFAULT_SOAK_DEPTH, DEFAULT_SOAK_MESSAGES, DEFAULT_SOAK_PAIRS, DEFAULT_SOAK_RATE_HZ,
     DEFAULT_SOAK_SAMPLE_EVERY, DEFAULT_SOAK_WARMUP, soak, soak_failures)
+from stereo_normal_ros.tools.machine import machine_line
 from stereo_normal_ros.tools.ros_env import configure_ros_environment, domain_note
 
 DEFAULT_PAIRS = (100, 1000, 10000, 100000)
@@ -142,10 +143,10 @@ def register(subparsers):
 
 
 def _say_domain(command, json_output):
-    """Choose the domain and say which, first thing (on stderr when stdout is JSON)."""
+    """Say the domain chosen and the machine, first thing (on stderr when stdout is JSON)."""
     configure_ros_environment()
-    print(f'{command}: {domain_note()}', file=sys.stderr if json_output else sys.stdout,
-          flush=True)
+    print(f'{command}: {domain_note()}; {machine_line()}',
+          file=sys.stderr if json_output else sys.stdout, flush=True)
 
 
 def _run_bench_command(args):

@@ -10,6 +10,7 @@ See :mod:`stereo_normal_ros.tools.bench_node` for the command.
 import numpy as np
 from stereo_normal_ros.tools.bench_client import (
     DEFAULT_WINDOW, int_or_minus_one, lost_indices, order_report, Session, Stream)
+from stereo_normal_ros.tools.machine import machine_facts
 from stereo_normal_ros.tools.ros_env import configure_ros_environment
 
 
@@ -57,8 +58,9 @@ def soak(*, messages=DEFAULT_SOAK_MESSAGES, pairs=DEFAULT_SOAK_PAIRS,
     Returns
     -------
     dict
-        ``sut``, ``messages``, ``pairs``, ``rate_hz``, ``depth``, ``warmup``,
-        ``elapsed_s``, ``msgs_per_s``, ``received``, ``lost``, ``duplicates``,
+        ``machine_facts`` (:func:`~stereo_normal_ros.tools.machine.machine_facts`
+        at the start), ``sut``, ``messages``, ``pairs``, ``rate_hz``, ``depth``,
+        ``warmup``, ``elapsed_s``, ``msgs_per_s``, ``received``, ``lost``, ``duplicates``,
         ``reordered``, ``lost_indices`` (the first 20), ``node_counts`` (the
         node's last diagnostics counters ``messages_received`` and
         ``messages_published``: input-side or output-side loss; empty for
@@ -93,6 +95,7 @@ def soak(*, messages=DEFAULT_SOAK_MESSAGES, pairs=DEFAULT_SOAK_PAIRS,
     warmup = max(0, min(int(warmup), messages // 5))
     configure_ros_environment()
     log = log or (lambda text: None)
+    machine = machine_facts()
     session = Session((sut,), depth)
     try:
         measurer = session.measurer
@@ -135,7 +138,7 @@ def soak(*, messages=DEFAULT_SOAK_MESSAGES, pairs=DEFAULT_SOAK_PAIRS,
     flat = abs(end_rss - middle) <= FLAT_TOLERANCE_KIB and \
         abs(second_half_slope) * (messages - middle_count) / 1000.0 <= FLAT_TOLERANCE_KIB
     result = {
-        'sut': sut, 'messages': messages, 'pairs': pairs, 'rate_hz': rate_hz, 'depth': depth,
+        'machine_facts': machine, 'sut': sut, 'messages': messages, 'pairs': pairs, 'rate_hz': rate_hz, 'depth': depth,
         'warmup': warmup, 'elapsed_s': result['elapsed_s'],
         'msgs_per_s': len(result['received']) / result['elapsed_s'],
         'received': len(result['received']), 'lost': lost, 'duplicates': duplicates,

@@ -17,6 +17,7 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     assert cli.main(['bench-matcher', '--sizes', 'real', '--repeat', '2', '--frames', '3',
                      '--json']) == 0
     result = json.loads(capsys.readouterr().out)
+    assert set(result['machine_facts']) == {'cpu_model', 'cores', 'load_average', 'date'}
     variants = [row['variant'] for row in result['frame_rate']]
     assert variants == ['orb, 1 level (default)', 'orb, 8 levels', 'orb, 1 level, no subpixel']
     for row in result['frame_rate']:

@@ -70,9 +70,15 @@ def test_soak_command_prints_json(commands, capsys):
                      '--sut', 'relay', '--json']) == 0
     out, err = capsys.readouterr()
     result = json.loads(out)
-    # The domain is said first (on stderr, stdout being JSON), and it is not the caller's.
+    # The domain is said first (on stderr, stdout being JSON), and it is not the caller's;
+    # then the machine, whose facts the JSON carries.
     claim = ros_env.claimed_domain()
-    assert err.splitlines()[0] == f'soak-node: {ros_env.domain_note()}'
+    first = err.splitlines()[0]
+    assert first.startswith(f'soak-node: {ros_env.domain_note()}; ')
+    facts = result['machine_facts']
+    assert set(facts) == {'cpu_model', 'cores', 'load_average', 'date'}
+    assert first[len(f'soak-node: {ros_env.domain_note()}; '):].startswith(
+        f'{facts["cpu_model"]}, {facts["cores"]} core')
     assert str(claim.domain_id) != claim.caller_domain
     assert result['sut'] == 'relay' and result['received'] == 30 and result['lost'] == 0
     assert result['node_counts'] == {}
