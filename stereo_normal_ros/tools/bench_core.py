@@ -538,7 +538,8 @@ def roofline_report_lines(figures):
         f'  roofline: kernel cold 1 thread {_million(f["roofline_cold_one_thread_points_per_s"])}'
         f', 2 threads {_million(f["roofline_cold_two_threads_points_per_s"])}; warm '
         f'({f["warm_bytes"] / 2 ** 20:.1f} MiB, cache-resident) 1 thread '
-        f'{_million(f.get("warm_one_thread_points_per_s"))}, 2 threads '
+        f'{_million(f.get("warm_one_thread_points_per_s"))} (per CPU-second '
+        f'{_million(f.get("warm_one_thread_cpu_points_per_s"))}), 2 threads '
         f'{_million(f.get("warm_two_threads_points_per_s"))}; floor '
         f'{_million(f["memory_floor_points_per_s"])} -> {f["roofline_bound"]}-bound '
         f'({f["roofline_reason"]})',

@@ -180,9 +180,11 @@ def roofline(workload_pairs, kernel, cache_bytes, repeat=7, min_seconds=0.02,
     -------
     dict
         ``warm_pairs``, ``warm_bytes``, ``warm_one_thread_points_per_s`` and
-        ``warm_two_threads_points_per_s`` (the node's kernel), and
-        ``variant_<key>_points_per_s`` for every variant; the kernel's
-        figures only (numpy backend, one thread) without numba.
+        ``warm_two_threads_points_per_s`` (the node's kernel, wall time),
+        ``warm_one_thread_cpu_points_per_s`` (the same one thread per second
+        of its CPU time), and ``variant_<key>_points_per_s`` for every
+        variant (CPU time); the kernel's one-thread figure only (numpy
+        backend) without numba.
 
     """
     count = warm_pairs(workload_pairs.shape[0], cache_bytes)
@@ -197,6 +199,7 @@ def roofline(workload_pairs, kernel, cache_bytes, repeat=7, min_seconds=0.02,
         for threads, key in ((1, 'warm_one_thread'), (2, 'warm_two_threads')):
             calls[key] = (lambda threads=threads: kernels.triangulate_records(
                 kernel, pairs, records, backend='numba', threads=threads))
+        calls['warm_one_thread_cpu'] = calls['warm_one_thread']
         for variant in variants:
             loop = _make_loop(variant)
             calls[f'variant_{variant.key}'] = (lambda loop=loop: loop(
@@ -206,9 +209,10 @@ def roofline(workload_pairs, kernel, cache_bytes, repeat=7, min_seconds=0.02,
     samples = {key: [] for key in calls}
     for _ in range(repeat):
         for key, call in calls.items():
-            # The variants run in this thread alone: its CPU time leaves out
-            # the time other processes held the core.
-            clock = time.thread_time if key.startswith('variant_') else time.perf_counter
+            # One thread's CPU time leaves out the time other processes held
+            # the core: the variants and ``warm_one_thread_cpu`` are timed so.
+            clock = time.thread_time if key.startswith('variant_') or key.endswith('_cpu') \
+                else time.perf_counter
             samples[key].append(_rate(call, count, min_seconds, clock))
     figures = {'warm_pairs': count, 'warm_bytes': count * BYTES_PER_PAIR}
     figures.update({f'{key}_points_per_s': float(np.median(values))

@@ -19,8 +19,9 @@ _MACHINE_LINE = re.compile(
     r'(?P<date>\S+)$')
 _ROOFLINE_LINE = re.compile(
     r'^  roofline: kernel cold 1 thread (?P<cold_1>[\d.]+) M, 2 threads (?P<cold_2>[\d.]+) M; '
-    r'warm \((?P<mib>[\d.]+) MiB, cache-resident\) 1 thread (?P<warm_1>[\d.]+) M, '
-    r'2 threads (?P<warm_2>[\d.]+) M; floor (?P<floor>[\d.]+) M -> '
+    r'warm \((?P<mib>[\d.]+) MiB, cache-resident\) 1 thread (?P<warm_1>[\d.]+) M '
+    r'\(per CPU-second (?P<warm_1_cpu>[\d.]+) M\), 2 threads (?P<warm_2>[\d.]+) M; '
+    r'floor (?P<floor>[\d.]+) M -> '
     r'(?P<bound>memory|arithmetic)-bound \(.+\)$')
 
 
@@ -75,7 +76,8 @@ def test_the_roofline_line_parses_and_says_what_bounds_the_kernel(small_run):
     assert match, text
     for group, key in (('cold_1', 'signed_numba_one_thread'),
                        ('cold_2', 'signed_numba_two_threads'),
-                       ('warm_1', 'warm_one_thread'), ('warm_2', 'warm_two_threads'),
+                       ('warm_1', 'warm_one_thread'), ('warm_1_cpu', 'warm_one_thread_cpu'),
+                       ('warm_2', 'warm_two_threads'),
                        ('floor', 'memory_floor')):
         assert float(match[group]) == pytest.approx(
             figures[f'{key}_points_per_s'] / 1e6, abs=0.051), group
