@@ -324,7 +324,7 @@ def run(points=1_000_000, repeat=7, opencv_repeat=1, seed=0, *, flush_bytes=None
         'machine': f'{machine["cpu_model"]}, {machine["cores"]} cores, '
                    f'numpy {np.__version__}, OpenCV {cv2.__version__}',
     })
-    figures.update(roofline_figures(workload, figures, cache_bytes, repeat))
+    figures.update(roofline_figures(workload, figures, cache_bytes, repeat, flusher))
     figures.update(tracks_figures(points, repeat, seed))
     return figures
 
@@ -345,26 +345,32 @@ def honest_floor(per_s, rows=ROWS):
     return key, copies[key]
 
 
-def roofline_figures(workload, figures, cache_bytes, repeat):
+def roofline_figures(workload, figures, cache_bytes, repeat, flusher):
     """
     Return the roofline figures: the kernel warm, its variants, the verdict.
 
     ``roofline_cold_one_thread`` and ``roofline_cold_two_threads`` are the
     kernel's rows of the table (the numpy reference's rate for both where
     numba is missing); ``warm_*`` the same calls on cache-resident pairs
-    (:func:`bench_roofline.roofline`); ``roofline_bound`` 'memory' or
-    'arithmetic'; ``operation_cost_ns`` what each removed operation saves
-    per pair (one thread, warm, CPU time), largest first.
+    (:func:`bench_roofline.roofline`); ``cold_cpu_ns_per_pair`` and
+    ``warm_cpu_ns_per_pair`` the node's call's CPU time per pair on cold
+    and on warm data; ``roofline_bound`` 'memory' or 'arithmetic'
+    (:func:`bench_roofline.verdict`); ``operation_cost_ns`` what each
+    removed operation saves per pair (one thread, warm, CPU time), largest
+    first.
     """
     warm = bench_roofline.roofline(workload.pairs, workload.kernel, cache_bytes,
                                    repeat=repeat)
     numpy_rate = figures.get('signed_numpy_points_per_s')
     result = dict(warm)
+    result['cold_cpu_ns_per_pair'] = bench_roofline.cold_cpu_ns_per_pair(
+        workload.pairs, workload.kernel, flusher, repeat)
+    result['warm_cpu_ns_per_pair'] = 1e9 / warm['warm_one_thread_cpu_points_per_s']
     result['roofline_cold_one_thread_points_per_s'] = figures.get(
         'signed_numba_one_thread_points_per_s', numpy_rate)
     result['roofline_cold_two_threads_points_per_s'] = figures.get(
         'signed_numba_two_threads_points_per_s', numpy_rate)
-    bound, reason = bench_roofline.verdict({**figures, **warm})
+    bound, reason = bench_roofline.verdict({**figures, **result})
     result['roofline_bound'] = bound
     result['roofline_reason'] = reason
     result['operation_cost_ns'] = {

@@ -82,14 +82,18 @@ def _make_loop(variant):
         passed = np.empty(size, dtype=np.uint8)
         histogram = np.zeros(7, dtype=np.int64)
         for start in range(0, n, size):
-            m = min(start + size, n) - start
+            stop = min(start + size, n)
+            m = stop - start
+            # Slices from 0, as the kernel's blocks: the loop then vectorises.
+            block_src = src[4 * start:4 * stop]
+            block_out = out[5 * start:5 * stop]
             for i in range(m):
-                j = 4 * (start + i)
-                k = 5 * (start + i)
-                u1 = np.float64(src[j])
-                v1 = np.float64(src[j + 1])
-                u2 = np.float64(src[j + 2])
-                v2 = np.float64(src[j + 3])
+                j = 4 * i
+                k = 5 * i
+                u1 = np.float64(block_src[j])
+                v1 = np.float64(block_src[j + 1])
+                u2 = np.float64(block_src[j + 2])
+                v2 = np.float64(block_src[j + 3])
                 a = u1 - u2
                 b = v1 - v2
                 ds = (e0 * a + e1 * b) - k_delta
@@ -120,11 +124,11 @@ def _make_loop(variant):
                     inv = 1.0 / ds if valid else np.nan
                 else:
                     inv = ds if valid else np.nan
-                out[k] = np.float32(m0 + ((a0 + tu0 * su) + tv0 * sv) * inv)
-                out[k + 1] = np.float32(m1 + ((a1 + tu1 * su) + tv1 * sv) * inv)
-                out[k + 2] = np.float32(m2 + ((a2 + tu2 * su) + tv2 * sv) * inv)
-                out[k + 3] = d32
-                out[k + 4] = e32
+                block_out[k] = np.float32(m0 + ((a0 + tu0 * su) + tv0 * sv) * inv)
+                block_out[k + 1] = np.float32(m1 + ((a1 + tu1 * su) + tv1 * sv) * inv)
+                block_out[k + 2] = np.float32(m2 + ((a2 + tu2 * su) + tv2 * sv) * inv)
+                block_out[k + 3] = d32
+                block_out[k + 4] = e32
                 passed[i] = (np.uint8(finite) + np.uint8(inside) + np.uint8(positive)
                              + np.uint8(within) + np.uint8(not_far) + np.uint8(valid))
             if counting:
@@ -183,7 +187,7 @@ def roofline(workload_pairs, kernel, cache_bytes, repeat=7, min_seconds=0.02,
         ``warm_two_threads_points_per_s`` (the node's kernel, wall time),
         ``warm_one_thread_cpu_points_per_s`` (the same one thread per second
         of its CPU time), and ``variant_<key>_points_per_s`` for every
-        variant (CPU time); the kernel's one-thread figure only (numpy
+        variant (CPU time); the kernel's one-thread figures only (numpy
         backend) without numba.
 
     """
@@ -199,11 +203,11 @@ def roofline(workload_pairs, kernel, cache_bytes, repeat=7, min_seconds=0.02,
         for threads, key in ((1, 'warm_one_thread'), (2, 'warm_two_threads')):
             calls[key] = (lambda threads=threads: kernels.triangulate_records(
                 kernel, pairs, records, backend='numba', threads=threads))
-        calls['warm_one_thread_cpu'] = calls['warm_one_thread']
         for variant in variants:
             loop = _make_loop(variant)
             calls[f'variant_{variant.key}'] = (lambda loop=loop: loop(
                 flat_pairs, count, flat_records, kernel.constants))
+    calls['warm_one_thread_cpu'] = calls['warm_one_thread']
     for call in calls.values():     # compile, fault in, warm the cache
         call()
     samples = {key: [] for key in calls}
@@ -220,19 +224,52 @@ def roofline(workload_pairs, kernel, cache_bytes, repeat=7, min_seconds=0.02,
     return figures
 
 
+def cold_cpu_ns_per_pair(pairs, kernel, flush, repeat=7):
+    """
+    Return the CPU time per pair of the node's call on cold data, ns (median).
+
+    ``flush()`` evicts the caches before every call; the call is the node's
+    (default backend and threads), its CPU time that of every thread of
+    this process.
+    """
+    records = np.empty((pairs.shape[0], 5), dtype=np.float32)
+    kernels.triangulate_records(kernel, pairs, records)
+    seconds = []
+    for _ in range(repeat):
+        flush()
+        start = time.process_time()
+        kernels.triangulate_records(kernel, pairs, records)
+        seconds.append(time.process_time() - start)
+    return 1e9 * float(np.median(seconds)) / pairs.shape[0]
+
+
+#: Extra CPU time per pair on cold data, against warm, up to which the
+#: kernel counts as arithmetic-bound: memory stalls are CPU time too.
+STALL_TOLERANCE = 0.2
+
+
 def verdict(figures):
     """
     Return what limits the kernel: ``('memory' | 'arithmetic', reason)``.
 
-    The kernel's best warm rate (its arithmetic ceiling) against the memory
-    floor of the same run: the lower ceiling is the one the kernel meets.
+    A kernel that waits for memory spends the waiting in its CPU time: where
+    its CPU time per pair on cold data (``cold_cpu_ns_per_pair``) exceeds
+    that on warm data (``warm_cpu_ns_per_pair``) by more than
+    :data:`STALL_TOLERANCE`, memory limits it, else arithmetic. CPU time
+    leaves out the time other processes hold the cores, so the verdict
+    stands on a shared machine. The reason also compares the two ceilings
+    in wall time: the kernel's best warm rate and the memory floor.
     """
+    cold_ns, warm_ns = figures['cold_cpu_ns_per_pair'], figures['warm_cpu_ns_per_pair']
+    extra = cold_ns / warm_ns - 1.0
+    bound = 'memory' if extra > STALL_TOLERANCE else 'arithmetic'
     warm = max(figures.get('warm_one_thread_points_per_s', 0.0),
                figures.get('warm_two_threads_points_per_s', 0.0))
     floor = figures['memory_floor_points_per_s']
-    bound = 'arithmetic' if warm < floor else 'memory'
-    return bound, f'best warm rate {warm / 1e6:.1f} M {"<" if warm < floor else ">="} ' \
-                  f'floor {floor / 1e6:.1f} M pairs/s'
+    reason = (f'CPU time per pair cold {cold_ns:.2f} ns, warm {warm_ns:.2f} ns: cold data adds '
+              f'{100 * extra:.0f} %; best warm rate {warm / 1e6:.1f} M '
+              f'{"<" if warm < floor else ">="} floor {floor / 1e6:.1f} M pairs/s')
+    return bound, reason
 
 
 def costs(figures, variants=VARIANTS):

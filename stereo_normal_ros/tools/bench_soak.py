@@ -138,7 +138,8 @@ def soak(*, messages=DEFAULT_SOAK_MESSAGES, pairs=DEFAULT_SOAK_PAIRS,
     flat = abs(end_rss - middle) <= FLAT_TOLERANCE_KIB and \
         abs(second_half_slope) * (messages - middle_count) / 1000.0 <= FLAT_TOLERANCE_KIB
     result = {
-        'machine_facts': machine, 'sut': sut, 'messages': messages, 'pairs': pairs, 'rate_hz': rate_hz, 'depth': depth,
+        'machine_facts': machine,
+        'sut': sut, 'messages': messages, 'pairs': pairs, 'rate_hz': rate_hz, 'depth': depth,
         'warmup': warmup, 'elapsed_s': result['elapsed_s'],
         'msgs_per_s': len(result['received']) / result['elapsed_s'],
         'received': len(result['received']), 'lost': lost, 'duplicates': duplicates,

@@ -81,10 +81,12 @@ def test_the_roofline_line_parses_and_says_what_bounds_the_kernel(small_run):
                        ('floor', 'memory_floor')):
         assert float(match[group]) == pytest.approx(
             figures[f'{key}_points_per_s'] / 1e6, abs=0.051), group
-    warm = max(figures['warm_one_thread_points_per_s'],
-               figures['warm_two_threads_points_per_s'])
-    expected = 'arithmetic' if warm < figures['memory_floor_points_per_s'] else 'memory'
+    extra = figures['cold_cpu_ns_per_pair'] / figures['warm_cpu_ns_per_pair'] - 1.0
+    expected = 'memory' if extra > bench_roofline.STALL_TOLERANCE else 'arithmetic'
     assert match['bound'] == figures['roofline_bound'] == expected
+    assert figures['warm_cpu_ns_per_pair'] == pytest.approx(
+        1e9 / figures['warm_one_thread_cpu_points_per_s'])
+    assert f'cold {figures["cold_cpu_ns_per_pair"]:.2f} ns' in match[0]
     assert figures['warm_pairs'] == 1500
     assert figures['warm_bytes'] == 1500 * bench_roofline.BYTES_PER_PAIR
 
@@ -105,11 +107,15 @@ def test_the_variants_are_timed_and_their_costs_reported(small_run):
         assert variant.operation in line
 
 
-def test_bound_is_the_lower_ceiling():
+def test_memory_bound_is_cpu_time_lost_to_cold_data():
     figures = {'warm_one_thread_points_per_s': 80e6, 'warm_two_threads_points_per_s': 150e6,
-               'memory_floor_points_per_s': 359e6}
-    assert bench_roofline.verdict(figures)[0] == 'arithmetic'
-    figures['warm_two_threads_points_per_s'] = 500e6
+               'memory_floor_points_per_s': 359e6, 'cold_cpu_ns_per_pair': 6.5,
+               'warm_cpu_ns_per_pair': 6.2}
+    bound, reason = bench_roofline.verdict(figures)
+    assert bound == 'arithmetic'
+    assert reason == ('CPU time per pair cold 6.50 ns, warm 6.20 ns: cold data adds 5 %; '
+                      'best warm rate 150.0 M < floor 359.0 M pairs/s')
+    figures['cold_cpu_ns_per_pair'] = 16.0
     assert bench_roofline.verdict(figures)[0] == 'memory'
     assert bench_roofline.warm_pairs(10_000_000, 32 * 2 ** 20) == 233008
     assert bench_roofline.warm_pairs(1000, 32 * 2 ** 20) == 1000
