@@ -26,3 +26,14 @@ def non_negative_float(text):
     if not value >= 0.0 or not math.isfinite(value):
         raise argparse.ArgumentTypeError(f'must be a number >= 0, got {text!r}')
     return value
+
+
+def positive_float(text: str) -> float:
+    """Return ``text`` as a finite float > 0, or raise ``argparse.ArgumentTypeError``."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = 0.0
+    if not value > 0.0 or not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f'must be a number > 0, got {text!r}')
+    return value

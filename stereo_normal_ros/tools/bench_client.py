@@ -30,9 +30,15 @@ _TOPIC_PREFIX = '/bench_node'
 _STAMP_ORIGIN_NS = 1_767_225_600 * 10 ** 9     # 2026-01-01T00:00:00Z
 STAMP_PERIOD_NS = 100_000_000                 # the 10 Hz of a rover's stream
 NS_PER_S = 10 ** 9
-_START_TIMEOUT_S = 30.0
-_REPLY_TIMEOUT_S = 10.0
-_STOP_TIMEOUT_S = 5.0
+#: Hang guards, not estimates: the waits end as soon as what they wait for
+#: happens. Start-up: a SUT subscribes, publishes and answers a first probe
+#: (the node compiles its kernels first when numba's cache is empty).
+START_TIMEOUT_S = 300.0
+#: Default longest wait for the next output once a SUT has answered a probe.
+DEFAULT_REPLY_TIMEOUT_S = 60.0
+_STOP_TIMEOUT_S = 60.0
+_PROBE_PERIOD_S = 0.5
+_PROBE_PAIRS = 10
 
 #: Messages in flight in the throughput phase.
 DEFAULT_WINDOW = 4
@@ -151,9 +157,15 @@ class _Channel:
             PointCloud2, process.output_topic, self._on_output, qos, raw=True)
         self.sent = {}          # stamp -> perf_counter at publish
         self.received = []      # (stamp, perf_counter at receive, bytes)
+        self.probes = set()     # stamps of the readiness probes, never measured
+        self.probe_answered = False
 
     def _on_output(self, data):
-        self.received.append((read_stamp_ns(data), time.perf_counter(), len(data)))
+        stamp = read_stamp_ns(data)
+        if stamp in self.probes:
+            self.probe_answered = True
+            return
+        self.received.append((stamp, time.perf_counter(), len(data)))
 
     def matched(self):
         """Return whether the SUT subscribes our input and publishes our output."""
@@ -172,9 +184,15 @@ class _Channel:
 
 
 class Measurer:
-    """Our rclpy context, node and executor, with a channel to every SUT."""
+    """
+    Our rclpy context, node and executor, with a channel to every SUT.
 
-    def __init__(self, scene, processes, depth):
+    ``reply_timeout_s`` is a hang guard: the longest wait for the next output
+    of a SUT that has answered its readiness probe (:meth:`wait_ready`).
+    """
+
+    def __init__(self, scene, processes, depth, *,
+                 reply_timeout_s: float = DEFAULT_REPLY_TIMEOUT_S):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -182,8 +200,11 @@ class Measurer:
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import CameraInfo
 
+        if not reply_timeout_s > 0.0:
+            raise ValueError(f'the reply timeout must be > 0 s, got {reply_timeout_s}')
         self.scene = scene
         self.processes = processes
+        self.reply_timeout_s = float(reply_timeout_s)
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node('bench_measurer', context=self.context)
@@ -195,6 +216,7 @@ class Measurer:
             CameraInfo, f'/{name}/camera_info', reliable) for name in scene.camera_names}
         self.rig_ready = False
         self.diagnostics = {}
+        self.diagnostics_stamps_ns = []     # header stamps of the node's reports
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                       reliable)
 
@@ -205,6 +227,8 @@ class Measurer:
                 values = {kv.key: kv.value for kv in status.values}
                 self.rig_ready = self.rig_ready or values.get('rig_ready') == 'true'
                 self.diagnostics = values
+                self.diagnostics_stamps_ns.append(
+                    msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec)
 
     def check_alive(self):
         """Raise BenchError if a SUT has exited."""
@@ -212,12 +236,16 @@ class Measurer:
             process.check_alive()
 
     def spin_until(self, predicate, timeout_s, what):
-        """Spin until `predicate()` holds; raise BenchError naming `what` on timeout."""
+        """
+        Spin until `predicate()` holds; raise BenchError naming `what` on timeout.
+
+        A SUT that exits meanwhile raises BenchError at once, with its log.
+        """
         end = time.monotonic() + timeout_s
         while not predicate():
             remaining = end - time.monotonic()
+            self.check_alive()
             if remaining <= 0.0:
-                self.check_alive()
                 raise BenchError(f'timed out after {timeout_s:g} s waiting for {what}')
             self.executor.spin_once(timeout_sec=min(0.05, remaining))
 
@@ -229,14 +257,43 @@ class Measurer:
         return predicate()
 
     def wait_ready(self):
-        """Wait until every SUT is matched and the node (if any) has its rig."""
+        """
+        Wait until every SUT is matched, the node (if any) has its rig, and each answered.
+
+        Matched endpoints on our side do not yet mean that the SUT has matched
+        ours (discovery runs both ways) nor that it spins (the node compiles its
+        kernels first): a probe is published every ``_PROBE_PERIOD_S`` until
+        one comes back. Only then can a lost message be told from a slow start.
+        Probe stamps lie before every :class:`Stream` stamp and their late
+        answers are dropped, never measured.
+        """
+        self.spin_until(lambda: all(c.matched() for c in self.channels.values()),
+                        START_TIMEOUT_S, 'the systems under test to subscribe and publish')
+        if 'node' in self.channels:
+            self._wait_rig_ready()
+        probe = Stream(self.scene, _PROBE_PAIRS)
+        for kind, channel in self.channels.items():
+            self._wait_probe_answered(kind, channel, probe)
+
+    def _wait_probe_answered(self, kind, channel, probe):
+        last = [-math.inf]
+        count = [0]
+
+        def answered():
+            if time.monotonic() - last[0] >= _PROBE_PERIOD_S:
+                last[0] = time.monotonic()
+                count[0] += 1
+                probe.sequence = -count[0]      # before every Stream's stamps
+                stamp, data = probe.next_message()
+                channel.probes.add(stamp)
+                channel.publisher.publish(data)
+            return channel.probe_answered
+        self.spin_until(answered, START_TIMEOUT_S, f'the {kind} to answer a first message')
+
+    def _wait_rig_ready(self):
         from stereo_normal_ros.tools.scene import camera_info_message
         from std_msgs.msg import Header
 
-        self.spin_until(lambda: all(c.matched() for c in self.channels.values()),
-                        _START_TIMEOUT_S, 'the systems under test to subscribe and publish')
-        if 'node' not in self.channels:
-            return
         last = [-math.inf]
 
         def ready():
@@ -246,11 +303,28 @@ class Measurer:
                 for name, publisher in self.info_pubs.items():
                     publisher.publish(camera_info_message(self.scene, name, header))
             return self.rig_ready
-        self.spin_until(ready, _START_TIMEOUT_S, 'the node to report rig_ready on /diagnostics')
+        self.spin_until(ready, START_TIMEOUT_S, 'the node to report rig_ready on /diagnostics')
+
+    def wait_final_diagnostics(self, predicate):
+        """
+        Spin until `predicate(diagnostics)` holds or the node's counters are final.
+
+        Final: two reports stamped after this call began (the second one's
+        counters were read after it). Returns `predicate(self.diagnostics)`;
+        gives up after the reply timeout (the node stopped reporting).
+        """
+        since = time.time_ns()
+
+        def done():
+            return predicate(self.diagnostics) or sum(
+                1 for stamp in self.diagnostics_stamps_ns if stamp >= since) >= 2
+        self.spin_for(self.reply_timeout_s, done)
+        return predicate(self.diagnostics)
 
     def _wait_received(self, channel, count, timeout_s):
         end = time.monotonic() + timeout_s
         while len(channel.received) < count and time.monotonic() < end:
+            channel.process.check_alive()
             self.executor.spin_once(timeout_sec=0.05)
         return len(channel.received) >= count
 
@@ -270,10 +344,11 @@ class Measurer:
         for index in range(messages):
             stamp, data = stream.next_message()
             channel.publish(stamp, data)
-            if not self._wait_received(channel, index + 1, _REPLY_TIMEOUT_S):
+            if not self._wait_received(channel, index + 1, self.reply_timeout_s):
                 channel.process.check_alive()
                 raise BenchError(f'the {kind} did not answer message {index} of '
-                                 f'{stream.pairs} pairs within {_REPLY_TIMEOUT_S:g} s')
+                                 f'{stream.pairs} pairs within {self.reply_timeout_s:g} s '
+                                 f'(the reply timeout), though it answered a first one')
             got, at, _ = channel.received[index]
             if got != stamp:
                 raise BenchError(f'the {kind} answered stamp {got} to stamp {stamp}')
@@ -324,7 +399,7 @@ class Measurer:
                 self.executor.spin_once(timeout_sec=0.05)
                 if len(channel.received) > before:
                     last_progress = time.monotonic()
-                elif time.monotonic() - last_progress > _REPLY_TIMEOUT_S:
+                elif time.monotonic() - last_progress > self.reply_timeout_s:
                     channel.process.check_alive()
                     break       # a message was lost: count it below
                 continue
@@ -335,7 +410,7 @@ class Measurer:
                 on_sent(len(sent))
         while len(channel.received) < len(sent):
             before = len(channel.received)
-            self._wait_received(channel, before + 1, _REPLY_TIMEOUT_S)
+            self._wait_received(channel, before + 1, self.reply_timeout_s)
             if len(channel.received) == before:
                 channel.process.check_alive()
                 break
@@ -377,9 +452,11 @@ class Session:
 
     ``read_profile``: None, or a function of a cProfile file that runs the
     SUTs under cProfile; its results land in ``profiles`` (by kind) on close.
+    ``reply_timeout_s``: see :class:`Measurer`.
     """
 
-    def __init__(self, kinds, depth, *, read_profile=None):
+    def __init__(self, kinds, depth, *, read_profile=None,
+                 reply_timeout_s: float = DEFAULT_REPLY_TIMEOUT_S):
         from stereo_normal_ros.tools.scene import RoverScene
         self._log_dir = tempfile.TemporaryDirectory(prefix='bench_node_')
         self.scene = RoverScene.from_config_file(default_config_file(),
@@ -392,7 +469,8 @@ class Session:
             self.processes = [SutProcess(kind, depth, self._log_dir.name,
                                          profile=read_profile is not None)
                               for kind in kinds]
-            self.measurer = Measurer(self.scene, self.processes, depth)
+            self.measurer = Measurer(self.scene, self.processes, depth,
+                                     reply_timeout_s=reply_timeout_s)
             self.measurer.wait_ready()
         except BaseException:
             self.close()

@@ -55,10 +55,10 @@ import sys
 
 import numpy as np
 
-from stereo_normal_ros.tools.arguments import non_negative_float, positive_int
+from stereo_normal_ros.tools.arguments import non_negative_float, positive_float, positive_int
 from stereo_normal_ros.tools.bench_client import (
-    BenchError, DEFAULT_WINDOW, INPUT_BYTES_PER_PAIR, order_report, percentile_ms, Session,
-    Stream, WARMUP_MESSAGES)
+    BenchError, DEFAULT_REPLY_TIMEOUT_S, DEFAULT_WINDOW, INPUT_BYTES_PER_PAIR, order_report,
+    percentile_ms, Session, Stream, WARMUP_MESSAGES)
 from stereo_normal_ros.tools.bench_relay import DEFAULT_DEPTH, OUTPUT_BYTES_PER_PAIR
 from stereo_normal_ros.tools.bench_report import (
     format_profile, format_soak, format_table, ms_text, P99_TARGET, PROFILE_STAGES,
@@ -73,9 +73,11 @@ DEFAULT_MESSAGES = 200
 DEFAULT_REPEAT = 3
 
 
-def _check_stream(pairs, messages, window, depth):
+def _check_stream(pairs, messages, window, depth, reply_timeout_s):
     """Validate the stream arguments of bench-node; return the sizes as ints."""
     pairs = [int(n) for n in pairs]
+    if not reply_timeout_s > 0.0:
+        raise ValueError(f'--reply-timeout must be > 0, got {reply_timeout_s}')
     if not pairs or min(pairs) < 1:
         raise ValueError(f'--pairs must be positive, got {pairs}')
     if messages < 1:
@@ -109,6 +111,10 @@ def register(subparsers):
                         help='instead of the comparison, run both under cProfile and print '
                         'where the time goes per message (take, read, triangulate and '
                         'validate, build, publish, executor)')
+    parser.add_argument('--reply-timeout', type=positive_float, default=DEFAULT_REPLY_TIMEOUT_S,
+                        metavar='S', help='longest wait for the next output once a SUT has '
+                        'answered a first message, a hang guard (default: '
+                        f'{DEFAULT_REPLY_TIMEOUT_S:g})')
     parser.add_argument('--json', action='store_true', help='print the rows as JSON')
     parser.set_defaults(func=_run_bench_command)
 
@@ -137,6 +143,10 @@ def register(subparsers):
     parser.add_argument('--sut', choices=('node', 'relay'), default='node',
                         help='what to soak: the node, or the bare relay as a baseline '
                         '(default: node)')
+    parser.add_argument('--reply-timeout', type=positive_float, default=DEFAULT_REPLY_TIMEOUT_S,
+                        metavar='S', help='longest wait for the next output once a SUT has '
+                        'answered a first message, a hang guard (default: '
+                        f'{DEFAULT_REPLY_TIMEOUT_S:g})')
     parser.add_argument('--json', action='store_true', help='print the result as JSON')
     parser.set_defaults(func=_run_soak_command)
 
@@ -153,6 +163,7 @@ def _run_bench_command(args):
     if args.profile:
         try:
             rows = profile(args.pairs, messages=args.messages, window=args.window,
+                           reply_timeout_s=args.reply_timeout,
                            log=None if args.json else print_line)
         except BenchError as exc:
             print(f'bench-node FAILED: {exc}', file=sys.stderr, flush=True)
@@ -161,7 +172,8 @@ def _run_bench_command(args):
         return 0
     try:
         rows = bench(args.pairs, messages=args.messages, repeat=args.repeat,
-                     window=args.window, log=None if args.json else print_line)
+                     window=args.window, reply_timeout_s=args.reply_timeout,
+                     log=None if args.json else print_line)
     except BenchError as exc:
         print(f'bench-node FAILED: {exc}', file=sys.stderr, flush=True)
         return 1
@@ -178,7 +190,8 @@ def _run_soak_command(args):
     try:
         result = soak(messages=args.messages, pairs=args.pairs, rate_hz=args.rate,
                       depth=args.depth, warmup=args.warmup, sample_every=args.sample_every,
-                      sut=args.sut, log=None if args.json else print_line)
+                      sut=args.sut, reply_timeout_s=args.reply_timeout,
+                      log=None if args.json else print_line)
     except BenchError as exc:
         print(f'soak-node FAILED: {exc}', file=sys.stderr, flush=True)
         return 1
@@ -197,7 +210,8 @@ def print_line(text):
 
 
 def bench(pairs=DEFAULT_PAIRS, *, messages=DEFAULT_MESSAGES, repeat=DEFAULT_REPEAT,
-          window=DEFAULT_WINDOW, depth=DEFAULT_DEPTH, log=None):
+          window=DEFAULT_WINDOW, depth=DEFAULT_DEPTH, log=None,
+          reply_timeout_s: float = DEFAULT_REPLY_TIMEOUT_S) -> list:
     """
     Measure the relay and the node on the same streams (see the module docstring).
 
@@ -215,6 +229,9 @@ def bench(pairs=DEFAULT_PAIRS, *, messages=DEFAULT_MESSAGES, repeat=DEFAULT_REPE
         History depth of the SUTs' input subscriptions and the measurer.
     log : callable, optional
         Called with a progress line per round.
+    reply_timeout_s : float, optional
+        Longest wait for the next output once a SUT has answered a first
+        message, s (a hang guard; start-up is waited for apart).
 
     Returns
     -------
@@ -239,13 +256,13 @@ def bench(pairs=DEFAULT_PAIRS, *, messages=DEFAULT_MESSAGES, repeat=DEFAULT_REPE
         If a SUT does not start, answer or stop.
 
     """
-    pairs = _check_stream(pairs, messages, window, depth)
+    pairs = _check_stream(pairs, messages, window, depth, reply_timeout_s)
     if repeat < 1:
         raise ValueError(f'--repeat must be >= 1, got {repeat}')
     configure_ros_environment()
     log = log or (lambda text: None)
     kinds = ('relay', 'node')
-    session = Session(kinds, depth)
+    session = Session(kinds, depth, reply_timeout_s=reply_timeout_s)
     rows = []
     try:
         measurer = session.measurer
@@ -298,7 +315,8 @@ def bench(pairs=DEFAULT_PAIRS, *, messages=DEFAULT_MESSAGES, repeat=DEFAULT_REPE
 
 
 def profile(pairs=DEFAULT_PAIRS, *, messages=DEFAULT_MESSAGES, window=DEFAULT_WINDOW,
-            depth=DEFAULT_DEPTH, log=None):
+            depth=DEFAULT_DEPTH, log=None,
+            reply_timeout_s: float = DEFAULT_REPLY_TIMEOUT_S) -> list:
     """
     Profile both SUTs under cProfile on the throughput phase: where the time goes.
 
@@ -326,6 +344,8 @@ def profile(pairs=DEFAULT_PAIRS, *, messages=DEFAULT_MESSAGES, window=DEFAULT_WI
         History depth of the SUTs' inputs and the measurer.
     log : callable, optional
         Called with a progress line per size.
+    reply_timeout_s : float, optional
+        As for :func:`bench`.
 
     Returns
     -------
@@ -341,13 +361,14 @@ def profile(pairs=DEFAULT_PAIRS, *, messages=DEFAULT_MESSAGES, window=DEFAULT_WI
         If a SUT does not start, answer or stop.
 
     """
-    pairs = _check_stream(pairs, messages, window, depth)
+    pairs = _check_stream(pairs, messages, window, depth, reply_timeout_s)
     configure_ros_environment()
     log = log or (lambda text: None)
     kinds = ('relay', 'node')
     rows = []
     for size in pairs:
-        session = Session(kinds, depth, read_profile=profile_stages)
+        session = Session(kinds, depth, read_profile=profile_stages,
+                          reply_timeout_s=reply_timeout_s)
         try:
             stream = Stream(session.scene, size)
             for kind in kinds:

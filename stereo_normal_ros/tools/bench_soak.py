@@ -9,7 +9,8 @@ See :mod:`stereo_normal_ros.tools.bench_node` for the command.
 
 import numpy as np
 from stereo_normal_ros.tools.bench_client import (
-    DEFAULT_WINDOW, int_or_minus_one, lost_indices, order_report, Session, Stream)
+    DEFAULT_REPLY_TIMEOUT_S, DEFAULT_WINDOW, int_or_minus_one, lost_indices, order_report,
+    Session, Stream)
 from stereo_normal_ros.tools.ros_env import configure_ros_environment
 
 
@@ -23,11 +24,13 @@ DEFAULT_SOAK_RATE_HZ = 200.0
 DEFAULT_SOAK_DEPTH = 100
 DEFAULT_SOAK_WARMUP = 1000
 DEFAULT_SOAK_SAMPLE_EVERY = 100
+_NODE_COUNTERS = ('messages_received', 'messages_published')
 
 
 def soak(*, messages=DEFAULT_SOAK_MESSAGES, pairs=DEFAULT_SOAK_PAIRS,
          rate_hz=DEFAULT_SOAK_RATE_HZ, depth=DEFAULT_SOAK_DEPTH, warmup=DEFAULT_SOAK_WARMUP,
-         sample_every=DEFAULT_SOAK_SAMPLE_EVERY, window=DEFAULT_WINDOW, sut='node', log=None):
+         sample_every=DEFAULT_SOAK_SAMPLE_EVERY, window=DEFAULT_WINDOW, sut='node', log=None,
+         reply_timeout_s: float = DEFAULT_REPLY_TIMEOUT_S) -> dict:
     """
     Replay a long stream into the node; sample its RSS; check loss and order.
 
@@ -53,16 +56,20 @@ def soak(*, messages=DEFAULT_SOAK_MESSAGES, pairs=DEFAULT_SOAK_PAIRS,
         What to soak: the node, or the bare relay as a baseline.
     log : callable, optional
         Called with a progress line now and then.
+    reply_timeout_s : float, optional
+        Longest wait for the next output once the SUT has answered a first
+        message, s (a hang guard; the SUT's start-up is waited for apart).
 
     Returns
     -------
     dict
         ``sut``, ``messages``, ``pairs``, ``rate_hz``, ``depth``, ``warmup``,
         ``elapsed_s``, ``msgs_per_s``, ``received``, ``lost``, ``duplicates``,
-        ``reordered``, ``lost_indices`` (the first 20), ``node_counts`` (the
-        node's last diagnostics counters ``messages_received`` and
-        ``messages_published``: input-side or output-side loss; empty for
-        the relay), ``rss_start_kib``, ``rss_after_warmup_kib``,
+        ``reordered``, ``lost_indices`` (the first 20), ``node_counts`` (how
+        much the node's diagnostics counters ``messages_received`` and
+        ``messages_published`` grew over the stream, -1 when unknown:
+        input-side or output-side loss; empty for the relay),
+        ``rss_start_kib``, ``rss_after_warmup_kib``,
         ``rss_middle_kib`` (half-way between the warm-up and the end),
         ``rss_end_kib``, ``rss_peak_kib``, ``rss_growth_after_warmup_kib``,
         ``rss_growth_second_half_kib``, ``rss_slope_kib_per_1000_msgs`` (least
@@ -88,18 +95,27 @@ def soak(*, messages=DEFAULT_SOAK_MESSAGES, pairs=DEFAULT_SOAK_PAIRS,
         raise ValueError(f'--rate must be >= 0, got {rate_hz}')
     if not rate_hz and not 1 <= window <= depth:
         raise ValueError(f'window must be in [1, depth {depth}], got {window}')
+    if not reply_timeout_s > 0.0:
+        raise ValueError(f'--reply-timeout must be > 0, got {reply_timeout_s}')
     if sut not in ('node', 'relay'):
         raise ValueError(f'sut must be node or relay, got {sut!r}')
     warmup = max(0, min(int(warmup), messages // 5))
     configure_ros_environment()
     log = log or (lambda text: None)
-    session = Session((sut,), depth)
+    session = Session((sut,), depth, reply_timeout_s=reply_timeout_s)
     try:
         measurer = session.measurer
         process = session.processes[0]
         stream = Stream(session.scene, pairs)
         # One message through first: the first frame's allocations are start-up.
         measurer.ping_pong(sut, stream, 1)
+        before = {}
+        if sut == 'node':
+            # The node's counters so far (the readiness probes, the message above):
+            # final once reported after that message came back.
+            measurer.wait_final_diagnostics(lambda values: False)
+            before = {key: int_or_minus_one(measurer.diagnostics.get(key))
+                      for key in _NODE_COUNTERS}
         samples = [(0, process.rss_kib())]
         progress_every = max(sample_every, messages // 10)
 
@@ -116,12 +132,13 @@ def soak(*, messages=DEFAULT_SOAK_MESSAGES, pairs=DEFAULT_SOAK_PAIRS,
         samples.append((messages, end_rss))
         counts = {}
         if sut == 'node':
-            # The node's counters (diagnostics, 1 Hz) tell input from output loss;
-            # they include the warm-up message.
-            measurer.spin_for(3.0, lambda: int_or_minus_one(measurer.diagnostics.get(
-                'messages_published')) >= messages + 1)
-            counts = {key: int_or_minus_one(measurer.diagnostics.get(key)) - 1
-                      for key in ('messages_received', 'messages_published')}
+            # The node's counters (diagnostics, 1 Hz) tell input from output loss.
+            # Waited for until they add up, or are final (a lost message never
+            # adds up).
+            measurer.wait_final_diagnostics(lambda values: int_or_minus_one(
+                values.get('messages_published')) >= before['messages_published'] + messages)
+            counts = {key: _counted(measurer.diagnostics.get(key), before[key])
+                      for key in _NODE_COUNTERS}
     finally:
         session.close()
     lost, duplicates, reordered = order_report(result['sent'], result['received'])
@@ -185,6 +202,12 @@ def soak_failures(result):
                         f'{result["rss_growth_second_half_kib"]:+.0f} KiB over the second '
                         f'half (tolerance {FLAT_TOLERANCE_KIB} KiB)')
     return failures
+
+
+def _counted(text, before):
+    """Return a node counter's growth since `before`; -1 if either is unknown."""
+    value = int_or_minus_one(text)
+    return -1 if value < 0 or before < 0 else value - before
 
 
 def _slope_kib_per_1000(samples, start):
