@@ -9,10 +9,10 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 
 from catkin_pkg.package import parse_package
 import pytest
+from waiting import HANG_GUARD_S, OutputLines, wait_until
 import yaml
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -41,7 +41,7 @@ def colcon_install(tmp_path_factory):
     colcon = pathlib.Path(sys.executable).parent / 'colcon'
     result = subprocess.run(
         [str(colcon), 'build', '--event-handlers', 'console_direct-'],
-        cwd=workspace, capture_output=True, text=True)
+        cwd=workspace, capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert result.returncode == 0, result.stdout + result.stderr
     return workspace / 'install'
 
@@ -208,27 +208,25 @@ def test_the_colcon_installed_executable_runs_the_node(colcon_install):
     process = subprocess.Popen([str(executable), '--ros-args', '--params-file', str(params)],
                                env=env, cwd=colcon_install, stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True)
+    output = OutputLines(process)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('graph_probe', context=context)
     try:
-        # A fresh install compiles its kernels at the first start: wait for the service.
         service = '/stereo_normal_triangulation/correct_principal_points'
-        deadline = time.monotonic() + 30.0
-        services = {}
-        while time.monotonic() < deadline and process.poll() is None:
-            if 'stereo_normal_triangulation' in node.get_node_names():
-                services = dict(node.get_service_names_and_types_by_node(
-                    'stereo_normal_triangulation', '/'))
-                if service in services:
-                    break
-            time.sleep(0.05)
-        assert service in services
+
+        def served():
+            return 'stereo_normal_triangulation' in node.get_node_names() and service in dict(
+                node.get_service_names_and_types_by_node('stereo_normal_triangulation', '/'))
+        wait_until(served, f'the service {service}', process=process)
+        # A fresh install has an empty numba cache: the node compiles its kernels
+        # (seconds, more on a busy machine) before it spins; it says when done.
+        output.wait_for_line('triangulation kernel: ', 'using the numpy kernel')
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         process.send_signal(signal.SIGINT)
-        output = process.communicate(timeout=20)[0]
+        output = output.finish()
     assert process.returncode == 0, output
     # A clean shutdown on SIGINT, with the counters logged.
     assert 'shutting down; counts' in output
@@ -246,24 +244,25 @@ def test_the_colcon_installed_matcher_runs_on_the_shipped_parameters(colcon_inst
     process = subprocess.Popen([str(executable), '--ros-args', '--params-file', str(params)],
                                env=env, cwd=colcon_install, stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True)
+    output = OutputLines(process)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('matcher_graph_probe', context=context)
     try:
-        deadline = time.monotonic() + 20.0
         topics = {}
-        while time.monotonic() < deadline and process.poll() is None:
-            topics = dict(node.get_topic_names_and_types())
-            if '/keypoint_tracks' in topics and '/top/image_rect' in topics:
-                break
-            time.sleep(0.05)
+
+        def advertised():
+            topics.update(node.get_topic_names_and_types())
+            return '/keypoint_tracks' in topics and '/top/image_rect' in topics
+        wait_until(advertised, 'the matcher\'s topics /keypoint_tracks and /top/image_rect',
+                   process=process)
         assert topics.get('/left/image_rect') == ['sensor_msgs/msg/Image']
         assert topics.get('/keypoint_tracks') == ['sensor_msgs/msg/PointCloud2']
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         process.send_signal(signal.SIGINT)
-        output = process.communicate(timeout=20)[0]
+        output = output.finish()
     assert process.returncode == 0, output
     assert 'matching left/right (orb, 2000 features)' in output
     assert 'shutting down; counts' in output
