@@ -254,7 +254,7 @@ def test_the_colcon_installed_matcher_runs_on_the_shipped_parameters(colcon_inst
         def advertised():
             topics.update(node.get_topic_names_and_types())
             return '/keypoint_tracks' in topics and '/top/image_rect' in topics
-        wait_until(advertised, 'the matcher\'s topics /keypoint_tracks and /top/image_rect',
+        wait_until(advertised, "the matcher's topics /keypoint_tracks and /top/image_rect",
                    process=process)
         assert topics.get('/left/image_rect') == ['sensor_msgs/msg/Image']
         assert topics.get('/keypoint_tracks') == ['sensor_msgs/msg/PointCloud2']
