@@ -14,6 +14,7 @@ from std_msgs.msg import Header
 from stereo_normal_ros.ros.image_conversions import array_to_image
 from stereo_normal_ros.ros.matcher_node import MatcherNode
 from stereo_normal_ros.ros.node import TriangulationNode
+from waiting import HANG_GUARD_S
 
 
 def rig_parameters(baseline_m, cameras=('left', 'right'), extra=None):
@@ -84,7 +85,7 @@ class Pipeline(SpunNodes):
             self.received[topic].append(msg)
             self._lock.notify_all()
 
-    def send_camera_info(self, infos, ready, timeout=10.0):
+    def send_camera_info(self, infos, ready, timeout=HANG_GUARD_S):
         """Publish camera info until ``ready()`` (or ``timeout``); return ``ready()``."""
         for name in infos:
             self.wait_for_subscribers(self.info_pubs[name])
@@ -101,12 +102,13 @@ class Pipeline(SpunNodes):
         with self._lock:
             return len(self.received[topic])
 
-    def send_images(self, images, stamp_ns, *, expect='keypoint_pairs', timeout=10.0,
+    def send_images(self, images, stamp_ns, *, expect='keypoint_pairs', timeout=HANG_GUARD_S,
                     encoding='rgb8'):
         """
         Publish one frame (``{camera: array or Image}``); return what arrived after it.
 
-        Waits for one message on ``expect`` (None: waits ``timeout`` for nothing).
+        Waits for one message on ``expect``, at most ``timeout`` s (a hang
+        guard; None: waits ``timeout`` for nothing, so pass a short one).
         """
         if self.matcher is not None and self.triangulation is not None:
             # The triangulation node must hear the pairs, not only our client.

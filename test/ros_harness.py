@@ -16,6 +16,7 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from stereo_normal_ros.ros.conversions import make_point_cloud
 from stereo_normal_ros.ros.node import NODE_NAME, TriangulationNode
+from waiting import HANG_GUARD_S
 import yaml
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'stereo_normal.yaml'
@@ -95,8 +96,13 @@ class SpunNodes:
         self._thread = threading.Thread(target=self.executor.spin, daemon=True)
         self._thread.start()
 
-    def wait_for(self, predicate, timeout=10.0):
-        """Wait until ``predicate()`` is true; return whether it became true."""
+    def wait_for(self, predicate, timeout=HANG_GUARD_S):
+        """
+        Wait until ``predicate()`` is true; return whether it became true.
+
+        The default timeout is a hang guard (see ``waiting``); a test that
+        expects nothing to happen passes a short one.
+        """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if predicate():
@@ -104,9 +110,10 @@ class SpunNodes:
             time.sleep(0.01)
         return predicate()
 
-    def wait_for_subscribers(self, publisher, timeout=10.0):
+    def wait_for_subscribers(self, publisher, timeout=HANG_GUARD_S):
         """Wait until ``publisher`` is matched."""
-        assert self.wait_for(lambda: publisher.get_subscription_count() > 0, timeout)
+        assert self.wait_for(lambda: publisher.get_subscription_count() > 0, timeout), \
+            f'timed out after {timeout:g} s waiting for a subscriber of {publisher.topic_name}'
 
     def close(self):
         """Stop spinning and shut everything down."""
@@ -142,7 +149,7 @@ class Harness(SpunNodes):
             self.received.append(msg)
             self._lock.notify_all()
 
-    def send_camera_info(self, infos=None, timeout=10.0):
+    def send_camera_info(self, infos=None, timeout=HANG_GUARD_S):
         """Publish camera info until the node has a rig (or ``timeout``)."""
         infos = infos or {'left': camera_info(), 'right': camera_info(0.12),
                           'top': camera_info()}
@@ -157,8 +164,13 @@ class Harness(SpunNodes):
                 return True
         return False
 
-    def send_pairs(self, msg, expect=1, timeout=10.0):
-        """Publish one keypoint message; return the outputs that arrived after it."""
+    def send_pairs(self, msg, expect=1, timeout=HANG_GUARD_S):
+        """
+        Publish one keypoint message; return the outputs that arrived after it.
+
+        Waits for ``expect`` outputs, at most ``timeout`` s (a short one when
+        none is expected).
+        """
         self.wait_for_subscribers(self.pairs_pub)
         with self._lock:
             before = len(self.received)
@@ -167,10 +179,12 @@ class Harness(SpunNodes):
             self._lock.wait_for(lambda: len(self.received) >= before + expect, timeout)
             return self.received[before:]
 
-    def call(self, service, timeout=10.0):
+    def call(self, service, timeout=HANG_GUARD_S):
         """Call a Trigger service of the node; return the response."""
         client = self.client.create_client(Trigger, f'/{NODE_NAME}/{service}')
-        assert client.wait_for_service(timeout_sec=timeout)
+        assert client.wait_for_service(timeout_sec=timeout), \
+            f'timed out after {timeout:g} s waiting for the service {service}'
         future = client.call_async(Trigger.Request())
-        assert self.wait_for(future.done, timeout)
+        assert self.wait_for(future.done, timeout), \
+            f'timed out after {timeout:g} s waiting for the answer of {service}'
         return future.result()

@@ -4,7 +4,6 @@
 
 import json
 import math
-import time
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 
 from stereo_normal_ros.ros.conversions import read_keypoint_pairs
 from stereo_normal_ros.ros.node import NODE_NAME, POINT_FIELDS
+from waiting import HANG_GUARD_S, wait_until
 
 
 @pytest.fixture
@@ -219,7 +219,7 @@ def test_diagnostics_carry_the_counts(harness):
             if values.get('messages_published') == '1':
                 return values
         return None
-    assert harness.wait_for(lambda: latest() is not None, timeout=5.0)
+    assert harness.wait_for(lambda: latest() is not None)
     values = latest()
     assert values['rig_ready'] == 'true'
     assert values['messages_received'] == '2'
@@ -361,6 +361,7 @@ def test_a_principal_point_override_replaces_camera_info(harness):
 
 def test_queued_clouds_are_answered_in_order_up_to_the_depth_per_executor_round():
     import rclpy
+    from rclpy.duration import Duration
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from ros_harness import config_parameters
@@ -390,16 +391,17 @@ def test_queued_clouds_are_answered_in_order_up_to_the_depth_per_executor_round(
             node_executor.spin_once(timeout_sec=0.05)
         truth = scene(20)
         # Nine clouds wait in the node's history (depth 6 keeps the last six)
-        # while it does not spin; then two executor rounds.
+        # while it does not spin: all there once its reader acknowledged them
+        # (reliable). Then two executor rounds.
         for k in range(depth + 3):
             publisher.publish(keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT),
                                              stamp_ns=1000 + k))
-        time.sleep(0.5)
+        assert publisher.wait_for_all_acked(Duration(seconds=HANG_GUARD_S)), \
+            'the node did not acknowledge the nine clouds'
         node_executor.spin_once(timeout_sec=1.0)
         assert node.counts()['messages_published'] == depth
-        deadline = time.monotonic() + 5.0
-        while len(received) < depth and time.monotonic() < deadline:
-            client_executor.spin_once(timeout_sec=0.05)
+        wait_until(lambda: len(received) >= depth, f'{depth} point clouds from the node',
+                   step=lambda: client_executor.spin_once(timeout_sec=0.05))
         # The six newest, each once, in order; the history had dropped the three oldest.
         assert [m.header.stamp.nanosec for m in received] == list(range(1003, 1000 + depth + 3))
         node_executor.spin_once(timeout_sec=0.2)

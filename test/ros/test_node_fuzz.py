@@ -244,7 +244,7 @@ def test_the_node_survives_10000_random_malformed_inputs(tmp_path):
         stamp_ns = 4_000_000_000_123
         h.wait_for_subscribers(h.pairs_pub)
         h.pairs_pub.publish(keypoint_cloud(uv_left, uv_right, stamp_ns=stamp_ns))
-        assert h.wait_for(lambda: any(m.header.stamp.sec == 4000 for m in h.received), 10)
+        assert h.wait_for(lambda: any(m.header.stamp.sec == 4000 for m in h.received))
         [out] = [m for m in h.received if m.header.stamp.sec == 4000]
         got = np.frombuffer(out.data, dtype=np.float32).reshape(-1, 5)
         expected = np.empty((300, 3), dtype=np.float32)

@@ -22,6 +22,7 @@ from stereo_normal_ros.ros.config import build_pair, config_from_parameters
 from stereo_normal_ros.ros.conversions import camera_model_from_info, make_point_cloud
 from stereo_normal_ros.ros.node import NODE_NAME, screen_marks, SYNC_OBSERVATIONS_FILE_BYTES
 from stereo_normal_ros.ros.runtime import route_warnings_to
+from waiting import HANG_GUARD_S
 import yaml
 
 POSITIONS = {'left': LEFT, 'right': RIGHT, 'top': TOP}
@@ -69,7 +70,7 @@ def set_one(node, name, value):
     return node.set_parameters([Parameter(name, value=value)])[0]
 
 
-def call_set_parameters(harness, parameters, timeout=10.0):
+def call_set_parameters(harness, parameters, timeout=HANG_GUARD_S):
     """Call ~/set_parameters the way ros2 param set / load do; return the results."""
     client = harness.client.create_client(SetParameters, f'/{NODE_NAME}/set_parameters')
     assert client.wait_for_service(timeout_sec=timeout)
@@ -134,11 +135,11 @@ def test_a_large_file_loads_in_a_worker_and_a_bad_one_is_set_back(harness, tmp_p
     big = write_observations(tmp_path / 'big.yaml', marks_pixels(3000, seed=1))
     assert os.path.getsize(big) > SYNC_OBSERVATIONS_FILE_BYTES
     assert set_one(harness.node, FILE, big).successful
-    assert harness.wait_for(lambda: harness.node._stored_observations().shape[0] == 3000, 30)
+    assert harness.wait_for(lambda: harness.node._stored_observations().shape[0] == 3000)
     broken = tmp_path / 'broken.yaml'
     broken.write_text(open(big).read().replace('marks:', 'markz:', 1))
     assert set_one(harness.node, FILE, str(broken)).successful     # checked in the worker
-    assert harness.wait_for(lambda: harness.node.get_parameter(FILE).value == big, 30)
+    assert harness.wait_for(lambda: harness.node.get_parameter(FILE).value == big)
     assert harness.node.counts()['observation_files_rejected'] == 1
     assert harness.node._stored_observations().shape[0] == 3000
 
@@ -188,7 +189,7 @@ def test_frames_keep_flowing_with_none_lost_while_a_long_correction_runs(tmp_pat
         marks += np.random.default_rng(4).normal(0.0, 0.05, marks.shape)
         h.wait_for_subscribers(h.observations_pub)
         h.observations_pub.publish(observation_cloud(marks))
-        assert h.wait_for(lambda: h.node._stored_observations().shape[0] == 100_000, 30)
+        assert h.wait_for(lambda: h.node._stored_observations().shape[0] == 100_000)
         events = []
         h.client.create_subscription(ParameterEvent, '/parameter_events',
                                      lambda e: events.append(e), 100)
@@ -198,7 +199,7 @@ def test_frames_keep_flowing_with_none_lost_while_a_long_correction_runs(tmp_pat
         result, stop = {}, threading.Event()
 
         def correct():
-            result['response'] = h.call('correct_principal_points', timeout=60.0)
+            result['response'] = h.call('correct_principal_points')
             result['answered_at'] = len(h.received)
             stop.set()
         caller = threading.Thread(target=correct)
@@ -209,7 +210,7 @@ def test_frames_keep_flowing_with_none_lost_while_a_long_correction_runs(tmp_pat
             sent += 1
             time.sleep(0.01)        # 100 Hz
         caller.join()
-        assert h.wait_for(lambda: len(h.received) >= sent, 10)
+        assert h.wait_for(lambda: len(h.received) >= sent)
         assert len(h.received) == sent                      # none lost
         assert result['answered_at'] >= 20                  # they flowed while it ran
         response = result['response']
@@ -301,7 +302,7 @@ def test_a_type_mistake_in_the_params_file_is_one_line(tmp_path):
     path.write_text(yaml.safe_dump(params))
     result = subprocess.run(
         [sys.executable, '-m', 'stereo_normal_ros.ros.node', '--ros-args', '--params-file',
-         str(path)], capture_output=True, text=True, timeout=30)
+         str(path)], capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert result.returncode == 1
     assert 'Traceback' not in result.stderr
     assert "parameter drop_invalid must be true or false, got 'flase'" in result.stderr
@@ -434,7 +435,7 @@ def test_two_sigints_to_the_process_group_exit_cleanly(gap_s):
     os.killpg(process.pid, signal.SIGINT)
     time.sleep(gap_s)
     os.killpg(process.pid, signal.SIGINT)
-    out, _ = process.communicate(timeout=20)
+    out, _ = process.communicate(timeout=HANG_GUARD_S)
     text = out.decode('utf-8', 'replace')
     assert process.returncode == 0, text
     assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text
@@ -446,7 +447,7 @@ def test_the_matcher_node_also_exits_cleanly_on_two_sigints():
     os.killpg(process.pid, signal.SIGINT)
     time.sleep(0.02)
     os.killpg(process.pid, signal.SIGINT)
-    out, _ = process.communicate(timeout=20)
+    out, _ = process.communicate(timeout=HANG_GUARD_S)
     text = out.decode('utf-8', 'replace')
     assert process.returncode == 0, text
     assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text
@@ -456,7 +457,7 @@ def test_sigterm_exits_cleanly():
     process = _start_node()
     time.sleep(0.5)
     process.terminate()
-    out, _ = process.communicate(timeout=20)
+    out, _ = process.communicate(timeout=HANG_GUARD_S)
     assert process.returncode == 0, out.decode()
     assert b'Traceback' not in out
 
@@ -473,12 +474,12 @@ def test_ctrl_c_during_a_correction_is_quiet(tmp_path):
         rclpy.init(context=context)
         h = rclpy.create_node('ctrl_c_client', context=context)
         client = h.create_client(Trigger, f'/{NODE_NAME}/correct_principal_points')
-        assert client.wait_for_service(timeout_sec=20.0)
+        assert client.wait_for_service(timeout_sec=HANG_GUARD_S)
         client.call_async(Trigger.Request())
         time.sleep(0.1)         # the worker is starting
         os.killpg(process.pid, signal.SIGINT)
         os.killpg(process.pid, signal.SIGINT)
-        out, _ = process.communicate(timeout=20)
+        out, _ = process.communicate(timeout=HANG_GUARD_S)
         text = out.decode('utf-8', 'replace')
         assert process.returncode == 0, text
         assert 'correction failed' not in text and 'Traceback' not in text, text
@@ -498,9 +499,9 @@ def test_a_best_effort_keypoint_publisher_is_reported_on_diagnostics(harness):
     assert harness.node._status()[0] == DiagnosticStatus.OK
     publisher = harness.client.create_publisher(PointCloud2, 'keypoint_pairs',
                                                 qos_profile_sensor_data)
-    assert harness.wait_for(lambda: harness.node._unmatched_writers(), 10)
+    assert harness.wait_for(lambda: harness.node._unmatched_writers())
     level, message = harness.node._status()
     assert level == DiagnosticStatus.WARN
     assert '/keypoint_pairs: test_client publish(es) best effort' in message
     harness.client.destroy_publisher(publisher)
-    assert harness.wait_for(lambda: not harness.node._unmatched_writers(), 10)
+    assert harness.wait_for(lambda: not harness.node._unmatched_writers())

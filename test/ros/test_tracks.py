@@ -24,6 +24,7 @@ from std_msgs.msg import Header
 from stereo_normal_ros.core.nview import NormalRig, triangulate_tracks
 from stereo_normal_ros.ros.conversions import make_point_cloud
 from stereo_normal_ros.ros.tracks import COVARIANCE_FIELDS, TRACK_POINT_FIELDS
+from waiting import HANG_GUARD_S
 
 CAMERAS = {'left': np.array([0.30, 0.06, 0.80]), 'right': np.array([0.30, -0.06, 0.80]),
            'top': np.array([0.30, 0.0, 0.92])}
@@ -49,7 +50,7 @@ class TrackClient:
             self.received.append(msg)
             self._lock.notify_all()
 
-    def send(self, msg, expect=1, timeout=10.0):
+    def send(self, msg, expect=1, timeout=HANG_GUARD_S):
         """Publish one tracks message; return the outputs that arrived after it."""
         self.harness.wait_for_subscribers(self.publisher)
         with self._lock:
@@ -59,7 +60,7 @@ class TrackClient:
             self._lock.wait_for(lambda: len(self.received) >= before + expect, timeout)
             return self.received[before:]
 
-    def latest_status(self, predicate, timeout=10.0):
+    def latest_status(self, predicate, timeout=HANG_GUARD_S):
         """Wait for a /diagnostics status of the node satisfying ``predicate``."""
         found = []
 
@@ -348,7 +349,7 @@ def test_without_numba_the_node_says_so_once_and_tracks_run_on_numpy():
         infos = {name: client.create_publisher(CameraInfo, f'{name}/camera_info', 10)
                  for name in CAMERAS}
         truth = terrain(50, seed=9)
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + HANG_GUARD_S
         while not received and time.monotonic() < deadline:
             for name, publisher in infos.items():
                 publisher.publish(camera_info(0.12 if name == 'right' else 0.0))
@@ -359,7 +360,7 @@ def test_without_numba_the_node_says_so_once_and_tracks_run_on_numpy():
         np.testing.assert_allclose(points[:, 0:3], truth, rtol=2e-5, atol=2e-5)
     finally:
         os.killpg(process.pid, signal.SIGTERM)
-        out, _ = process.communicate(timeout=20)
+        out, _ = process.communicate(timeout=HANG_GUARD_S)
         executor.shutdown()
         client.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -380,14 +381,14 @@ def test_ctrl_c_while_the_kernels_compile_at_a_first_start_is_quiet(tmp_path):
     rclpy.init(context=context)
     probe = rclpy.create_node('start_probe', context=context)
     try:
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + HANG_GUARD_S
         while time.monotonic() < deadline and process.poll() is None:
             if 'stereo_normal_triangulation' in probe.get_node_names():
                 break
             time.sleep(0.02)
         # The node exists and is still starting: interrupt it now.
         os.killpg(process.pid, signal.SIGINT)
-        out, _ = process.communicate(timeout=60)
+        out, _ = process.communicate(timeout=HANG_GUARD_S)
     finally:
         if process.poll() is None:
             process.kill()
