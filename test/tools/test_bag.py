@@ -27,6 +27,7 @@ from stereo_normal_ros.tools.bag import message_type_name
 from stereo_normal_ros.tools.bag import read_bag
 from stereo_normal_ros.tools.bag import serialize_record
 from stereo_normal_ros.tools.bag import write_bag
+from waiting import HANG_GUARD_S
 import yaml
 
 T0_NS = 1_700_000_000_000_000_000
@@ -153,7 +154,7 @@ def participants():
         participant.close()
 
 
-def _wait(predicate, timeout_s=10.0):
+def _wait(predicate, timeout_s=HANG_GUARD_S):
     end = time.monotonic() + timeout_s
     while not predicate():
         if time.monotonic() > end:
@@ -176,7 +177,7 @@ def test_replay_into_recorder_delivers_every_message_once_in_order(tmp_path, par
     recorder = BagRecorder(recorder_side.node, tmp_path / 'recorded',
                            {'/points_in': PointCloud2}, storage=storage)
     player = BagPlayer(player_side.node, read_bag(bag))
-    assert player.wait_for_subscribers(1, timeout_s=10.0)
+    assert player.wait_for_subscribers(1, timeout_s=HANG_GUARD_S)
     assert _wait(lambda: recorder.matched_topic_count() == 1)
     started = time.monotonic()
     assert player.play(rate=rate) == 40

@@ -15,6 +15,7 @@ from stereo_normal_ros.tools import demo
 from stereo_normal_ros.tools import ros_env
 from stereo_normal_ros.tools.bag import bag_topics
 from stereo_normal_ros.tools.bag import read_bag
+from waiting import HANG_GUARD_S
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[2]
 PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
@@ -28,7 +29,7 @@ def _environment():
     return environment
 
 
-def _run_demo(cwd, *arguments, timeout=90, env=None):
+def _run_demo(cwd, *arguments, timeout=HANG_GUARD_S, env=None):
     return subprocess.run([sys.executable, '-m', 'stereo_normal_ros', 'demo', *arguments],
                           cwd=cwd, env=env or _environment(), capture_output=True, text=True,
                           timeout=timeout)
@@ -37,7 +38,7 @@ def _run_demo(cwd, *arguments, timeout=90, env=None):
 def test_demo_runs_end_to_end_and_writes_bag_and_plot(tmp_path):
     output = tmp_path / 'out'
     result = _run_demo(tmp_path, '--output', str(output), '--frames', '3', '--pairs', '600',
-                       '--seed', '4', timeout=60)
+                       '--seed', '4')
     text = result.stdout + result.stderr
     assert result.returncode == 0, text
     assert 'Traceback' not in text
@@ -80,7 +81,7 @@ def test_demo_runs_end_to_end_and_writes_bag_and_plot(tmp_path):
 
 
 def test_demo_rejects_a_bad_frame_count(tmp_path):
-    result = _run_demo(tmp_path, '--frames', '0', timeout=30)
+    result = _run_demo(tmp_path, '--frames', '0')
     assert result.returncode == 2
     assert 'must be a positive integer' in result.stderr
     assert not (tmp_path / demo.DEFAULT_OUTPUT).exists()
@@ -133,7 +134,8 @@ def test_demo_real_runs_the_pipeline_on_the_real_pair(tmp_path):
     output = tmp_path / 'real'
     result = subprocess.run(
         [sys.executable, '-m', 'stereo_normal_ros', 'demo', '--real', '--output', str(output)],
-        cwd=tmp_path, env=_environment(), capture_output=True, text=True, timeout=90)
+        cwd=tmp_path, env=_environment(), capture_output=True, text=True,
+        timeout=HANG_GUARD_S)
     text = result.stdout + result.stderr
     assert result.returncode == 0, text
     assert 'Traceback' not in text
@@ -149,7 +151,7 @@ def test_demo_real_runs_the_pipeline_on_the_real_pair(tmp_path):
     assert (output / 'real_pipeline.yaml').is_file()
 
 
-def _wait(predicate, executor, timeout_s=20.0):
+def _wait(predicate, executor, timeout_s=HANG_GUARD_S):
     deadline = time.monotonic() + timeout_s
     while not predicate() and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.05)
@@ -181,7 +183,7 @@ def test_the_demo_runs_in_a_free_domain_and_leaves_a_live_node_alone(tmp_path):
         env = dict(_environment(), ROS_DOMAIN_ID=domain)
         env[ros_env.INHERITED_DOMAIN_VARIABLE] = domain
         forced = _run_demo(tmp_path, '--output', str(tmp_path / 'forced'), '--frames', '1',
-                           '--pairs', '100', env=env, timeout=60)
+                           '--pairs', '100', env=env)
         assert forced.returncode == 1, forced.stdout + forced.stderr
         assert f'before the first message, ROS_DOMAIN_ID {domain} holds participants this ' \
             'demo did not start (' in forced.stderr
@@ -189,8 +191,7 @@ def test_the_demo_runs_in_a_free_domain_and_leaves_a_live_node_alone(tmp_path):
 
         # With the live node's domain exported, the demo chooses another one and passes.
         result = _run_demo(tmp_path, '--output', str(tmp_path / 'out'), '--frames', '2',
-                           '--pairs', '300', env=dict(_environment(), ROS_DOMAIN_ID=domain),
-                           timeout=60)
+                           '--pairs', '300', env=dict(_environment(), ROS_DOMAIN_ID=domain))
         assert result.returncode == 0, result.stdout + result.stderr
         first = result.stdout.splitlines()[0]
         assert f'(a free domain of its own; the exported ROS_DOMAIN_ID {domain} is not ' \
@@ -201,10 +202,10 @@ def test_the_demo_runs_in_a_free_domain_and_leaves_a_live_node_alone(tmp_path):
 
         # The live node was never touched: its correction is still zero.
         parameters = AsyncParameterClient(probe, 'stereo_normal_triangulation')
-        assert parameters.wait_for_services(timeout_sec=10.0)
+        assert parameters.wait_for_services(timeout_sec=HANG_GUARD_S)
         future = parameters.get_parameters(['cameras.top.principal_point_correction',
                                             'cameras.left.principal_point_correction'])
-        assert _wait(future.done, executor, 10.0)
+        assert _wait(future.done, executor)
         values = [list(v.double_array_value) for v in future.result().values]
         assert values == [[0.0, 0.0], [0.0, 0.0]]
         assert live.poll() is None

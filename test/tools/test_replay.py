@@ -32,6 +32,7 @@ from stereo_normal_ros.tools.bag import bag_topics, BagPlayer, BagRecorder, dese
 from stereo_normal_ros.tools.bag import read_bag, serialize_record, write_bag
 from stereo_normal_ros.tools.ros_env import default_config_file
 from stereo_normal_ros.tools.scene import RoverScene
+from waiting import HANG_GUARD_S
 import yaml
 
 DATA = pathlib.Path(__file__).resolve().parents[1] / 'data'
@@ -97,7 +98,7 @@ def _first_keypoint_ns(records):
     return min(r.timestamp_ns for r in records if r.topic == KEYPOINTS)
 
 
-def _wait_for(predicate, timeout=10.0, sleep=time.sleep):
+def _wait_for(predicate, timeout=HANG_GUARD_S, sleep=time.sleep):
     deadline = time.monotonic() + timeout
     while not predicate():
         if time.monotonic() > deadline:
@@ -183,7 +184,7 @@ class _Replay:
         topics = sorted({r.topic for r in records})
         before = self._node_publisher_counts(topics)
         player = BagPlayer(self.client, records)
-        assert player.wait_for_subscribers(1, timeout_s=10.0, sleep=self._sleep)
+        assert player.wait_for_subscribers(1, timeout_s=HANG_GUARD_S, sleep=self._sleep)
         assert _wait_for(lambda: all(
             count > before[topic]
             for topic, count in self._node_publisher_counts(topics).items()),
@@ -194,12 +195,12 @@ class _Replay:
         """Play; return the number of messages published."""
         return player.play(rate=rate, sleep=self._sleep)
 
-    def wait_outputs(self, count, timeout=10.0):
+    def wait_outputs(self, count, timeout=HANG_GUARD_S):
         ok = _wait_for(lambda: self.recorder.counts['/points'] >= count, timeout, self._sleep)
         _wait_for(lambda: False, SETTLE_S, self._sleep)    # anything extra would arrive now
         return ok
 
-    def call(self, service, timeout=15.0):
+    def call(self, service, timeout=HANG_GUARD_S):
         """Call a Trigger service of the node; return the response."""
         client = self.client.create_client(Trigger, f'/{NODE_NAME}/{service}')
         assert client.wait_for_service(timeout_sec=timeout)
@@ -264,7 +265,7 @@ def test_regenerating_the_bag_gives_identical_bytes(tmp_path):
     # Same directory name: the mcap file is named after it, and metadata says so.
     target = tmp_path / BAG.name
     result = subprocess.run([sys.executable, str(SCRIPT), '--output', str(target)],
-                            capture_output=True, text=True, timeout=60)
+                            capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert result.returncode == 0, result.stderr
     committed = sorted(p.name for p in BAG.iterdir())
     assert sorted(p.name for p in target.iterdir()) == committed
@@ -274,7 +275,7 @@ def test_regenerating_the_bag_gives_identical_bytes(tmp_path):
         assert (target / name).read_bytes() == (BAG / name).read_bytes(), name
     # And the script refuses to overwrite without --force.
     again = subprocess.run([sys.executable, str(SCRIPT), '--output', str(target)],
-                           capture_output=True, text=True, timeout=60)
+                           capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert again.returncode == 2 and 'exists' in again.stderr
 
 

@@ -8,10 +8,10 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 
 import pytest
 from stereo_normal_ros.tools import ros_env
+from waiting import HANG_GUARD_S, wait_until
 
 _SHOW = ('from stereo_normal_ros.tools import ros_env; '
          'print(ros_env.configure_ros_environment()); print(ros_env.domain_note())')
@@ -23,7 +23,7 @@ def _configure_in_a_child(**variables):
                    if key != ros_env.INHERITED_DOMAIN_VARIABLE}
     environment.update(variables)
     result = subprocess.run([sys.executable, '-c', _SHOW], env=environment,
-                            capture_output=True, text=True, timeout=60, check=True)
+                            capture_output=True, text=True, timeout=HANG_GUARD_S, check=True)
     domain, note = result.stdout.splitlines()
     return int(domain), note
 
@@ -62,7 +62,7 @@ def test_a_child_keeps_its_parent_tools_domain():
     environment = ros_env.child_environment()
     assert environment[ros_env.INHERITED_DOMAIN_VARIABLE] == os.environ['ROS_DOMAIN_ID']
     result = subprocess.run([sys.executable, '-c', _SHOW], env=environment,
-                            capture_output=True, text=True, timeout=60, check=True)
+                            capture_output=True, text=True, timeout=HANG_GUARD_S, check=True)
     domain, note = result.stdout.splitlines()
     assert domain == os.environ['ROS_DOMAIN_ID']
     assert note == f"ROS_DOMAIN_ID {domain} (the parent tool's domain), localhost only"
@@ -136,11 +136,8 @@ def test_foreign_participants_are_seen_at_once_by_their_ports(tmp_path):
         f's.bind(("127.0.0.1", {port}))\n'
         f'open({str(ready)!r} + ".tmp", "w").write(str(os.getpid()))\n'
         f'os.rename({str(ready)!r} + ".tmp", {str(ready)!r})\n'
-        'time.sleep(30)\n')], check=True, timeout=30)
-    for _ in range(300):
-        if ready.exists():
-            break
-        time.sleep(0.01)
+        'time.sleep(30)\n')], check=True, timeout=HANG_GUARD_S)
+    wait_until(ready.exists, 'the daemon to bind its socket and write its pid')
     stranger = int(ready.read_text())
     try:
         assert ros_env.foreign_participant_ports(domain) == [port]
@@ -153,7 +150,7 @@ def test_a_child_runs_with_its_output_in_its_log_and_the_tail_is_indented(tmp_pa
     process = ros_env.start_logged(
         ['-c', "import os, sys; print('\\n'.join(map(str, range(30)))); "
          "print(os.environ['ROS_DOMAIN_ID'], file=sys.stderr)"], log)
-    assert process.wait(timeout=30) == 0
+    assert process.wait(timeout=HANG_GUARD_S) == 0
     domain = ros_env.configure_ros_environment()
     assert ros_env.log_tail(log, 3) == '    28\n    29\n    ' + domain
     (tmp_path / 'empty.log').write_text('')
