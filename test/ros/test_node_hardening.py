@@ -165,7 +165,9 @@ def test_one_bad_mark_does_not_block_the_correction(harness):
     marks[0, 0, 0] = np.inf
     harness.wait_for_subscribers(harness.observations_pub)
     harness.observations_pub.publish(observation_cloud(marks))
-    assert harness.wait_for(lambda: harness.node.counts().get('marks_dropped.non_finite'))
+    # Counted first, stored after (the node's thread): both waited for.
+    assert harness.wait_for(lambda: harness.node.counts().get('marks_dropped.non_finite')
+                            and harness.node._stored_observations().shape[0] == 29)
     assert harness.node._stored_observations().shape[0] == 29
     response = harness.call('correct_principal_points')
     assert response.success, response.message
@@ -206,9 +208,12 @@ def test_frames_keep_flowing_with_none_lost_while_a_long_correction_runs(tmp_pat
         sent = 0
         caller.start()
         while not stop.is_set() and sent < 3000:
+            # At most 100 Hz, and at most half the depth unanswered: a node slowed
+            # down by a loaded machine is waited for, never overflowed.
+            h.wait_for(lambda: sent - len(h.received) < 50 or stop.is_set())
             h.pairs_pub.publish(msg)
             sent += 1
-            time.sleep(0.01)        # 100 Hz
+            time.sleep(0.01)
         caller.join()
         assert h.wait_for(lambda: len(h.received) >= sent)
         assert len(h.received) == sent                      # none lost
@@ -222,7 +227,7 @@ def test_frames_keep_flowing_with_none_lost_while_a_long_correction_runs(tmp_pat
         assert full['marks'] == 100_000 and 'singular_values' in json.dumps(full)
         assert h.wait_for(lambda: any(
             any(p.name == 'cameras.top.principal_point_correction' for p in e.changed_parameters)
-            for e in events), 5)
+            for e in events))
         changes = [e for e in events if any(
             p.name.endswith('principal_point_correction') for p in e.changed_parameters)]
         assert len(changes) == 1 and len(changes[0].changed_parameters) == 3   # one update

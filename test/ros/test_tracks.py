@@ -381,14 +381,16 @@ def test_ctrl_c_while_the_kernels_compile_at_a_first_start_is_quiet(tmp_path):
     rclpy.init(context=context)
     probe = rclpy.create_node('start_probe', context=context)
     try:
-        deadline = time.monotonic() + HANG_GUARD_S
-        while time.monotonic() < deadline and process.poll() is None:
-            if 'stereo_normal_triangulation' in probe.get_node_names():
+        # The node is built (its constructor's last line) and the kernels compile
+        # now: interrupt it. (In the graph it appears before its constructor ends.)
+        started = []
+        for line in process.stdout:
+            started.append(line)
+            if b'triangulating' in line:
                 break
-            time.sleep(0.02)
-        # The node exists and is still starting: interrupt it now.
         os.killpg(process.pid, signal.SIGINT)
         out, _ = process.communicate(timeout=HANG_GUARD_S)
+        out = b''.join(started) + out
     finally:
         if process.poll() is None:
             process.kill()
