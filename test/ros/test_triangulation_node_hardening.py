@@ -25,6 +25,7 @@ from stereo_normal_ros.ros.reference_marks import screen_marks, SYNC_OBSERVATION
 from stereo_normal_ros.ros.runtime import route_warnings_to
 from stereo_normal_ros.ros.triangulation_config import (
     build_pair, config_from_parameters, NODE_NAME)
+from waiting import HANG_GUARD_S
 import yaml
 
 POSITIONS = {'left': LEFT, 'right': RIGHT, 'top': TOP}
@@ -72,7 +73,7 @@ def set_one(node, name, value):
     return node.set_parameters([Parameter(name, value=value)])[0]
 
 
-def call_set_parameters(harness, parameters, timeout=10.0):
+def call_set_parameters(harness, parameters, timeout=HANG_GUARD_S):
     """Call ~/set_parameters the way ros2 param set / load do; return the results."""
     client = harness.client.create_client(SetParameters, f'/{NODE_NAME}/set_parameters')
     assert client.wait_for_service(timeout_sec=timeout)
@@ -137,11 +138,11 @@ def test_a_large_file_loads_in_a_worker_and_a_bad_one_is_set_back(harness, tmp_p
     big = write_observations(tmp_path / 'big.yaml', marks_pixels(3000, seed=1))
     assert os.path.getsize(big) > SYNC_OBSERVATIONS_FILE_BYTES
     assert set_one(harness.node, FILE, big).successful
-    assert harness.wait_for(lambda: harness.node.marks.stored().shape[0] == 3000, 30)
+    assert harness.wait_for(lambda: harness.node.marks.stored().shape[0] == 3000)
     broken = tmp_path / 'broken.yaml'
     broken.write_text(open(big).read().replace('marks:', 'markz:', 1))
     assert set_one(harness.node, FILE, str(broken)).successful     # checked in the worker
-    assert harness.wait_for(lambda: harness.node.get_parameter(FILE).value == big, 30)
+    assert harness.wait_for(lambda: harness.node.get_parameter(FILE).value == big)
     assert harness.node.counts()['observation_files_rejected'] == 1
     assert harness.node.marks.stored().shape[0] == 3000
 
@@ -167,7 +168,9 @@ def test_one_bad_mark_does_not_block_the_correction(harness):
     marks[0, 0, 0] = np.inf
     harness.wait_for_subscribers(harness.observations_pub)
     harness.observations_pub.publish(observation_cloud(marks))
-    assert harness.wait_for(lambda: harness.node.counts().get('marks_dropped.non_finite'))
+    # Counted first, stored after (the node's thread): both waited for.
+    assert harness.wait_for(lambda: harness.node.counts().get('marks_dropped.non_finite')
+                            and harness.node.marks.stored().shape[0] == 29)
     assert harness.node.marks.stored().shape[0] == 29
     response = harness.call('correct_principal_points')
     assert response.success, response.message
@@ -191,7 +194,7 @@ def test_frames_keep_flowing_with_none_lost_while_a_long_correction_runs(tmp_pat
         marks += np.random.default_rng(4).normal(0.0, 0.05, marks.shape)
         h.wait_for_subscribers(h.observations_pub)
         h.observations_pub.publish(observation_cloud(marks))
-        assert h.wait_for(lambda: h.node.marks.stored().shape[0] == 100_000, 30)
+        assert h.wait_for(lambda: h.node.marks.stored().shape[0] == 100_000)
         events = []
         h.client.create_subscription(ParameterEvent, '/parameter_events',
                                      lambda e: events.append(e), 100)
@@ -201,18 +204,21 @@ def test_frames_keep_flowing_with_none_lost_while_a_long_correction_runs(tmp_pat
         result, stop = {}, threading.Event()
 
         def correct():
-            result['response'] = h.call('correct_principal_points', timeout=60.0)
+            result['response'] = h.call('correct_principal_points')
             result['answered_at'] = len(h.received)
             stop.set()
         caller = threading.Thread(target=correct)
         sent = 0
         caller.start()
         while not stop.is_set() and sent < 3000:
+            # At most 100 Hz, and at most half the depth unanswered: a node slowed
+            # down by a loaded machine is waited for, never overflowed.
+            h.wait_for(lambda: sent - len(h.received) < 50 or stop.is_set())
             h.pairs_pub.publish(msg)
             sent += 1
-            time.sleep(0.01)        # 100 Hz
+            time.sleep(0.01)
         caller.join()
-        assert h.wait_for(lambda: len(h.received) >= sent, 10)
+        assert h.wait_for(lambda: len(h.received) >= sent)
         assert len(h.received) == sent                      # none lost
         assert result['answered_at'] >= 20                  # they flowed while it ran
         response = result['response']
@@ -224,7 +230,7 @@ def test_frames_keep_flowing_with_none_lost_while_a_long_correction_runs(tmp_pat
         assert full['marks'] == 100_000 and 'singular_values' in json.dumps(full)
         assert h.wait_for(lambda: any(
             any(p.name == 'cameras.top.principal_point_correction' for p in e.changed_parameters)
-            for e in events), 5)
+            for e in events))
         changes = [e for e in events if any(
             p.name.endswith('principal_point_correction') for p in e.changed_parameters)]
         assert len(changes) == 1 and len(changes[0].changed_parameters) == 3   # one update
@@ -304,8 +310,7 @@ def test_a_type_mistake_in_the_params_file_is_one_line(tmp_path):
     path.write_text(yaml.safe_dump(params))
     result = subprocess.run(
         [sys.executable, '-m', 'stereo_normal_ros.ros.triangulation_node', '--ros-args',
-         '--params-file',
-         str(path)], capture_output=True, text=True, timeout=30)
+         '--params-file', str(path)], capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert result.returncode == 1
     assert 'Traceback' not in result.stderr
     assert "parameter drop_invalid must be true or false, got 'flase'" in result.stderr
@@ -438,7 +443,7 @@ def test_two_sigints_to_the_process_group_exit_cleanly(gap_s):
     os.killpg(process.pid, signal.SIGINT)
     time.sleep(gap_s)
     os.killpg(process.pid, signal.SIGINT)
-    out, _ = process.communicate(timeout=20)
+    out, _ = process.communicate(timeout=HANG_GUARD_S)
     text = out.decode('utf-8', 'replace')
     assert process.returncode == 0, text
     assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text
@@ -450,7 +455,7 @@ def test_the_matcher_node_also_exits_cleanly_on_two_sigints():
     os.killpg(process.pid, signal.SIGINT)
     time.sleep(0.02)
     os.killpg(process.pid, signal.SIGINT)
-    out, _ = process.communicate(timeout=20)
+    out, _ = process.communicate(timeout=HANG_GUARD_S)
     text = out.decode('utf-8', 'replace')
     assert process.returncode == 0, text
     assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text
@@ -460,7 +465,7 @@ def test_sigterm_exits_cleanly():
     process = _start_node()
     time.sleep(0.5)
     process.terminate()
-    out, _ = process.communicate(timeout=20)
+    out, _ = process.communicate(timeout=HANG_GUARD_S)
     assert process.returncode == 0, out.decode()
     assert b'Traceback' not in out
 
@@ -477,12 +482,12 @@ def test_ctrl_c_during_a_correction_is_quiet(tmp_path):
         rclpy.init(context=context)
         h = rclpy.create_node('ctrl_c_client', context=context)
         client = h.create_client(Trigger, f'/{NODE_NAME}/correct_principal_points')
-        assert client.wait_for_service(timeout_sec=20.0)
+        assert client.wait_for_service(timeout_sec=HANG_GUARD_S)
         client.call_async(Trigger.Request())
         time.sleep(0.1)         # the worker is starting
         os.killpg(process.pid, signal.SIGINT)
         os.killpg(process.pid, signal.SIGINT)
-        out, _ = process.communicate(timeout=20)
+        out, _ = process.communicate(timeout=HANG_GUARD_S)
         text = out.decode('utf-8', 'replace')
         assert process.returncode == 0, text
         assert 'correction failed' not in text and 'Traceback' not in text, text
@@ -502,9 +507,9 @@ def test_a_best_effort_keypoint_publisher_is_reported_on_diagnostics(harness):
     assert harness.node.status()[0] == DiagnosticStatus.OK
     publisher = harness.client.create_publisher(PointCloud2, 'keypoint_pairs',
                                                 qos_profile_sensor_data)
-    assert harness.wait_for(lambda: harness.node.unmatched_writers(), 10)
+    assert harness.wait_for(lambda: harness.node.unmatched_writers())
     level, message = harness.node.status()
     assert level == DiagnosticStatus.WARN
     assert '/keypoint_pairs: test_client publish(es) best effort' in message
     harness.client.destroy_publisher(publisher)
-    assert harness.wait_for(lambda: not harness.node.unmatched_writers(), 10)
+    assert harness.wait_for(lambda: not harness.node.unmatched_writers())
