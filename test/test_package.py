@@ -296,7 +296,7 @@ def test_launch_file_has_the_canonical_jazzy_form():
     assert [ast.literal_eval(c.args[0]) for c in declared] == ['params_file']
     # The executable it names is the one setup.py installs.
     setup = (PACKAGE_ROOT / 'setup.py').read_text()
-    assert "'triangulation_node = stereo_normal_ros.ros.triangulation_node:main'" in setup
+    assert "'triangulation_node = stereo_normal_ros.ros.executables:triangulation_node'" in setup
 
 
 def test_default_config_is_a_parameter_file_for_the_node():
@@ -352,4 +352,4 @@ def test_pipeline_launch_file_starts_both_nodes_from_one_parameter_file():
               and ast.unparse(n.targets[0]) == 'info_remappings']
     assert "(f'{camera}/camera_info', LaunchConfiguration(f'{camera}_camera_info'))" in info
     setup = (PACKAGE_ROOT / 'setup.py').read_text()
-    assert "'stereo_matcher_node = stereo_normal_ros.ros.matcher_node:main'" in setup
+    assert "'stereo_matcher_node = stereo_normal_ros.ros.executables:stereo_matcher_node'" in setup
