@@ -146,7 +146,7 @@ def remove_gauge(gauge: np.ndarray, vector: ArrayLike) -> np.ndarray:
         ``vector - Gᵀ (G vector)``: the part concurrency can see.
 
     """
-    return vector - gauge.T @ (gauge @ vector)
+    return vector - gauge.T @ (gauge @ vector)  # type: ignore[operator]  # any array-like
 
 
 def _pair_constraints(anchors: np.ndarray, pair_indices: Sequence[int],

@@ -320,7 +320,7 @@ def pair_principal_points(principal_point_1: ArrayLike,
         if array.shape != (2,) or not np.all(np.isfinite(array)):
             raise ValueError(f'{name} must be a finite 2-vector, got {np.asarray(value)!r}')
         out.append(array)
-    return tuple(out)
+    return out[0], out[1]
 
 
 def _output(out, n, dtype, name, columns):

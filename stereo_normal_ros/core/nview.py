@@ -283,7 +283,7 @@ class TrackTriangulation:
     residual: np.ndarray
     depth: np.ndarray
     valid: np.ndarray
-    covariance: np.ndarray = None
+    covariance: Optional[np.ndarray] = None
 
 
 def _tracks_array(rig, tracks, name='tracks'):

@@ -11,7 +11,7 @@ in a worker process, and applies its result as one atomic update of every
 worker and answers the service.
 """
 
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -46,15 +46,15 @@ class CorrectionService:
     """
 
     def __init__(self, camera_names: tuple, pairs: PairPath, marks: ReferenceMarks,
-                 tracks: TrackHandler, set_values: Callable[[Mapping[str, object]], object],
+                 tracks: TrackHandler, set_values: Callable[[Mapping[str, Any]], Any],
                  ) -> None:
         self._camera_names = tuple(camera_names)
         self._pairs = pairs
         self._marks = marks
         self._tracks = tracks
         self._set_values = set_values
-        self._job = None
-        self._snapshot = None
+        self._job: WorkerJob | None = None
+        self._snapshot: tuple | None = None
 
     @property
     def running(self) -> bool:
@@ -158,7 +158,7 @@ class CorrectionService:
         """
         if not outcome.ok:
             raise ValueError(outcome.error)
-        before, marks, tracks, drift = self._snapshot
+        before, marks, tracks, drift = self._snapshot  # type: ignore[misc]  # set by start
         config = self._pairs.config
         names = self._camera_names
         if any(not np.array_equal(before[name], config.principal_point_corrections[name])

@@ -16,12 +16,13 @@ the pair's first camera against each other one; it hands the clouds to the
 from concurrent.futures import ThreadPoolExecutor
 import os
 import time
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 from std_msgs.msg import Header
 
-from stereo_normal_ros.core.matching import match_features, MatcherConfig, StereoMatcher
+from stereo_normal_ros.core.matching import (
+    Features, match_features, MatcherConfig, PairMatches, StereoMatcher)
 from stereo_normal_ros.ros.camera_model import camera_model_from_info
 from stereo_normal_ros.ros.images import image_to_gray, ImageFormatError
 from stereo_normal_ros.ros.matcher_config import MATCHER_SETTINGS, MatcherNodeConfig
@@ -84,8 +85,8 @@ class FrameMatcher:
         self._counts = reporter.counts
         self._publish_pairs = publish_pairs
         self._publish_tracks = publish_tracks
-        self._last = {}
-        self.principal_points = dict.fromkeys(self._names)
+        self._last: dict = {}
+        self.principal_points: dict[str, Any] = dict.fromkeys(self._names)
         self._sync = ExactTimeSynchronizer(self._names, sync_queue_size)
         # OpenCV releases the GIL: the cameras' features are detected in parallel.
         self._pool = ThreadPoolExecutor(
@@ -105,7 +106,7 @@ class FrameMatcher:
 
     # -- inputs -----------------------------------------------------------
 
-    def on_camera_info(self, msg: object, camera: str) -> None:
+    def on_camera_info(self, msg: Any, camera: str) -> None:
         """Take a camera's principal point from its camera info."""
         try:
             model = camera_model_from_info(msg)
@@ -116,7 +117,7 @@ class FrameMatcher:
             return
         self.principal_points[camera] = model.principal_point_px
 
-    def on_image(self, msg: object, camera: str) -> None:
+    def on_image(self, msg: Any, camera: str) -> None:
         """Take a camera's image; match once every camera has one of its stamp."""
         self._counts['images_received'] += 1
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
@@ -124,7 +125,7 @@ class FrameMatcher:
         if frames is not None:
             self._on_frame_set(frames)
 
-    def _on_frame_set(self, frames: Mapping[str, object]) -> None:
+    def _on_frame_set(self, frames: Mapping[str, Any]) -> None:
         started = time.perf_counter()
         self._counts['frame_sets'] += 1
         config = self.config
@@ -170,7 +171,8 @@ class FrameMatcher:
         self._last = dict(matches.counts)
         self._last['milliseconds'] = round(1e3 * (time.perf_counter() - started), 2)
 
-    def _tracks(self, header: Header, features: Mapping[str, object], matches: object) -> None:
+    def _tracks(self, header: Header, features: Mapping[str, Features],
+                matches: PairMatches) -> None:
         """Publish one point per left feature seen by two or more cameras."""
         config = self.config
         left, right = config.triangulation_pair
@@ -201,7 +203,8 @@ class FrameMatcher:
         tracked = seen >= 1
         names = [f'{axis}_{camera}' for camera in self._names for axis in ('u', 'v')]
         columns = uv[tracked].reshape(int(np.count_nonzero(tracked)), len(names))
-        self._publish_tracks(make_point_cloud(header, columns, names))
+        # (only called when there is a keypoint_tracks publisher)
+        self._publish_tracks(make_point_cloud(header, columns, names))  # type: ignore[misc]
         self._counts['tracks_published'] += int(columns.shape[0])
 
     # -- diagnostics ------------------------------------------------------

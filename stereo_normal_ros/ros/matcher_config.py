@@ -13,7 +13,7 @@ with its defaults and ranges.
 """
 
 from dataclasses import dataclass, fields
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -143,7 +143,7 @@ class MatcherNodeConfig:
     mono16_bit_depth: int
 
 
-def matcher_config_from_parameters(values: Mapping[str, object]) -> MatcherNodeConfig:
+def matcher_config_from_parameters(values: Mapping[str, Any]) -> MatcherNodeConfig:
     """
     Build and validate the matcher node's config from parameter values.
 

@@ -19,7 +19,7 @@ what both nodes share is :class:`~stereo_normal_ros.ros.node_base.NodeShell`.
 """
 
 import sys
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
@@ -38,7 +38,7 @@ __all__ = ['MatcherNode', 'NODE_NAME', 'PAIR_FIELDS', 'main']
 class MatcherNode(NodeShell):
     """Match features of synchronised rectified images into keypoint pairs."""
 
-    def __init__(self, **kwargs: object) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, PARAMETERS, drop_noun='frame', **kwargs)
         config = matcher_config_from_parameters(self.parameter_values())
         depth = int(self.value('keypoint_qos_depth'))
@@ -62,12 +62,14 @@ class MatcherNode(NodeShell):
             # profile object it is given, which would leak into the next topic.
             self.create_subscription(
                 Image, f'{camera}/image_rect',
-                lambda msg, camera=camera: guarded(self.matching.on_image, msg, camera),
+                lambda msg, camera=camera:  # type: ignore[misc]  # generic in rclpy
+                guarded(self.matching.on_image, msg, camera),
                 QoSProfile(depth=image_depth, reliability=ReliabilityPolicy.RELIABLE),
                 qos_overriding_options=overrides)
             self.create_subscription(
                 CameraInfo, f'{camera}/camera_info',
-                lambda msg, camera=camera: guarded(self.matching.on_camera_info, msg, camera),
+                lambda msg, camera=camera:  # type: ignore[misc]  # generic in rclpy
+                guarded(self.matching.on_camera_info, msg, camera),
                 qos_profile_sensor_data, event_callbacks=quiet)
         self.accept_parameter_updates()
         self.start_diagnostics(self._publish_diagnostics)
@@ -82,7 +84,7 @@ class MatcherNode(NodeShell):
         """Return the node's current config."""
         return self.matching.config
 
-    def stage_parameters(self, values: dict) -> MatcherNodeConfig:
+    def stage_parameters(self, values: Mapping[str, Any]) -> MatcherNodeConfig:
         """Build the config of an update; raise to reject it."""
         return matcher_config_from_parameters(values)
 

@@ -15,7 +15,7 @@ a :class:`stereo_normal_ros.ros.reporting.DiagnosticReport` as a
 
 import collections
 import sys
-from typing import Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
@@ -62,21 +62,21 @@ class NodeShell(Node):
     """
 
     def __init__(self, node_name: str, specs: Sequence[ParameterSpec], *,
-                 drop_noun: str = 'message', **kwargs: object) -> None:
+                 drop_noun: str = 'message', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self.default_name = node_name
         self.reporter = Reporter(self.get_logger(), drop_noun=drop_noun)
         self.declared = declare_specs(self, specs)
         self.camera_names = tuple(self.value('camera_names') or ())
-        self._staged = None
-        self._posted = collections.deque()
+        self._staged: tuple | None = None
+        self._posted: collections.deque[Callable[[], object]] = collections.deque()
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, '/diagnostics', 10,
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
 
     # -- parameters -------------------------------------------------------
 
-    def value(self, name: str) -> object:
+    def value(self, name: str) -> Any:
         """Return a declared parameter's value, None when it is not set."""
         return parameter_value(self, name)
 
@@ -84,7 +84,7 @@ class NodeShell(Node):
         """Return every declared parameter's value, with ``changes`` applied."""
         return parameter_values(self, self.declared, changes)
 
-    def stage_parameters(self, values: Mapping[str, object]) -> object:
+    def stage_parameters(self, values: Mapping[str, Any]) -> Any:
         """
         Validate the parameter values of an update; return what to apply.
 
@@ -93,7 +93,7 @@ class NodeShell(Node):
         """
         raise NotImplementedError
 
-    def apply_parameters(self, staged: object) -> None:
+    def apply_parameters(self, staged: Any) -> None:
         """Apply what :meth:`stage_parameters` returned. Subclasses override it."""
         raise NotImplementedError
 
@@ -103,7 +103,7 @@ class NodeShell(Node):
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self._take_over_set_parameters_service()
 
-    def set_values(self, values: Mapping[str, object]) -> SetParametersResult:
+    def set_values(self, values: Mapping[str, Any]) -> SetParametersResult:
         """Set declared parameters to ``values`` in one atomic update (types as declared)."""
         return self.set_parameters_atomically([
             Parameter(name, Parameter.Type(self.describe_parameter(name).type), value)

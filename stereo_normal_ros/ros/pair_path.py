@@ -13,25 +13,27 @@ and handed, serialized, to the ``publish`` callable the node gave.
 """
 
 import math
+from typing import Any, Callable
 
 import numpy as np
 
 from stereo_normal_ros.core.kernels import pair_array, SignedPairKernel, triangulate_records
 from stereo_normal_ros.core.kernels.pairs import warm_up
-from stereo_normal_ros.ros.camera_model import camera_model_from_info, rectify_points
+from stereo_normal_ros.ros.camera_model import (
+    camera_model_from_info, CameraModel, rectify_points)
 from stereo_normal_ros.ros.cdr import CloudReader, CloudRecordWriter
 from stereo_normal_ros.ros.pointcloud import CloudFormatError, read_keypoint_block
 from stereo_normal_ros.ros.reporting import ERROR, OK, Reporter, WARN
 from stereo_normal_ros.ros.tracks import (
     add_pair_covariance, COVARIANCE_FIELDS, TrackConfig)
-from stereo_normal_ros.ros.triangulation_config import build_pair, NodeConfig
+from stereo_normal_ros.ros.triangulation_config import build_pair, NodeConfig, PairGeometry
 
 __all__ = ['POINT_FIELDS', 'PairPath', 'image_bounds']
 
 POINT_FIELDS = ('x', 'y', 'z', 'disparity', 'epipolar_error')
 
 
-def image_bounds(model: object, margin: float) -> tuple:
+def image_bounds(model: CameraModel | None, margin: float) -> tuple:
     """Return (u_low, u_high, v_low, v_high) a keypoint must lie within, px (inf: unknown)."""
     if model is None or model.width <= 0 or model.height <= 0:
         return (-math.inf, math.inf, -math.inf, math.inf)
@@ -79,17 +81,17 @@ class PairPath:
     """
 
     def __init__(self, camera_names: tuple, config: NodeConfig, track_config: TrackConfig,
-                 reporter: Reporter, publish: object) -> None:
+                 reporter: Reporter, publish: Callable[[Any], object]) -> None:
         self.config = config
         self.track_config = track_config
-        self.models = dict.fromkeys(camera_names)
-        self.rejected_info = {}
-        self.pair = None
+        self.models: dict[str, Any] = dict.fromkeys(camera_names)
+        self.rejected_info: dict = {}
+        self.pair: PairGeometry | None = None
         self.rig_status = 'waiting for camera info of ' + ' and '.join(
             config.triangulation_pair)
         self.rig_level = WARN
-        self.kernel = None
-        self.backend = None
+        self.kernel: SignedPairKernel | None = None
+        self.backend: str | None = None
         self._reporter = reporter
         self._counts = reporter.counts
         self._publish = publish
@@ -120,7 +122,7 @@ class PairPath:
 
     # -- camera info and the rig ------------------------------------------
 
-    def camera_info(self, msg: object, camera: str) -> bool:
+    def camera_info(self, msg: Any, camera: str) -> bool:
         """Take a camera's camera info; return whether its model changed."""
         self._counts['camera_info_received'] += 1
         try:
@@ -190,7 +192,7 @@ class PairPath:
 
     # -- the hot path -----------------------------------------------------
 
-    def on_keypoints(self, msg: object) -> None:
+    def on_keypoints(self, msg: Any) -> None:
         """Answer one keypoint cloud (serialized bytes, or a PointCloud2) with points."""
         self._counts['messages_received'] += 1
         if self.pair is None:
@@ -215,7 +217,7 @@ class PairPath:
                                rectify_points(pairs[:, 2:4], self.models[right]))
         n = pairs.shape[0]
         self._counts['pairs_received'] += n
-        count, dense = self._fill(kernel, pairs, n)
+        count, dense = self._fill(kernel, pairs, n)  # type: ignore[arg-type]  # with the pair
         self._publish(self._writer().serialized(msg.header.stamp, count, dense))
         self._counts['messages_published'] += 1
 

@@ -57,6 +57,7 @@ def node_parameters(document: object, node_name: str, *, source: str = 'the file
         If no section applies to the node.
 
     """
+    parameters: dict
     found, parameters = False, {}
     document = document if isinstance(document, dict) else {}
     # rclpy takes the wildcard's first, then the node's own over them.

@@ -14,7 +14,7 @@ placeholder ``{camera}`` in its name and description
 from dataclasses import dataclass, replace
 import math
 import numbers
-from typing import Iterable, Mapping
+from typing import Any, Iterable, Mapping
 
 __all__ = ['CAMERA', 'KINDS', 'ParameterSpec', 'check_ranges', 'expand', 'rst_table']
 
@@ -52,7 +52,7 @@ class ParameterSpec:
 
     name: str
     kind: str
-    default: object
+    default: Any
     description: str
     low: float | int | None = None
     high: float | int | None = None
@@ -111,7 +111,7 @@ def expand(specs: Iterable[ParameterSpec], camera_names: Iterable[str]) -> list[
     return result
 
 
-def check_ranges(specs: Iterable[ParameterSpec], values: Mapping[str, object]) -> None:
+def check_ranges(specs: Iterable[ParameterSpec], values: Mapping[str, Any]) -> None:
     """
     Check every ranged parameter of ``values`` against its spec.
 
@@ -129,11 +129,11 @@ def check_ranges(specs: Iterable[ParameterSpec], values: Mapping[str, object]) -
         value = values[spec.name]
         if spec.kind == 'integer':
             good = isinstance(value, numbers.Integral) and not isinstance(value, bool) and \
-                spec.low <= value <= spec.high
+                spec.low <= value <= spec.high  # type: ignore[operator]  # no ABC operators
             what = 'an integer'
         else:
             good = isinstance(value, numbers.Real) and not isinstance(value, bool) and \
-                math.isfinite(value) and spec.low <= value <= spec.high
+                math.isfinite(value) and spec.low <= value <= spec.high  # type: ignore[operator]
             what = 'a number'
         if not good:
             raise ValueError(f'{spec.name} must be {what} in {spec.range_text()}, '

@@ -8,7 +8,7 @@ The parameters are declared from their specs
 ``ParameterDescriptor`` each.
 """
 
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, ParameterUninitializedException
@@ -37,14 +37,16 @@ def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
     ranged = spec.low is not None
     return ParameterDescriptor(
         description=spec.description, read_only=spec.read_only,
-        floating_point_range=[FloatingPointRange(from_value=float(spec.low),
-                                                 to_value=float(spec.high))]
+        # ranged: low and high are both set (ParameterSpec checks it)
+        floating_point_range=[FloatingPointRange(
+            from_value=float(spec.low), to_value=float(spec.high))]  # type: ignore[arg-type]
         if ranged and spec.kind == 'double' else [],
-        integer_range=[IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
+        integer_range=[IntegerRange(
+            from_value=int(spec.low), to_value=int(spec.high), step=1)]  # type: ignore[arg-type]
         if ranged and spec.kind == 'integer' else [])
 
 
-def parameter_value(node: Node, name: str) -> object:
+def parameter_value(node: Node, name: str) -> Any:
     """Return a declared parameter's value, None when it is not set."""
     try:
         parameter = node.get_parameter(name)
@@ -118,7 +120,7 @@ def declare_specs(node: Node, specs: Sequence[ParameterSpec]) -> list[str]:
             node.declare_parameter(name, declared if spec.default is None else spec.default,
                                    descriptor(spec))
         except InvalidParameterTypeException:
-            given = overrides.get(name)
+            given: Any = overrides.get(name)    # the Parameter that failed
             raise ValueError(
                 f'parameter {name} must be {type_text(declared)}, got '
                 f'{given.value!r} ({type_text(given.type_)})') from None

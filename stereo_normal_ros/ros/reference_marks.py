@@ -103,11 +103,11 @@ class ReferenceMarks:
         self._counts = reporter.counts
         self._post = post
         self._set_file_parameter = set_file_parameter
-        self._topic = []
+        self._topic: list[np.ndarray] = []
         self._file = np.empty((0, len(self._camera_names), 2))
         self._file_path = ''
         self._wanted_path = ''
-        self._load = None
+        self._load: WorkerJob | None = None
         self.status = ''
 
     # -- the store --------------------------------------------------------
@@ -216,7 +216,7 @@ class ReferenceMarks:
         self.status = f'loading {path}'
         self._reporter.info(f'reference_observations_file: loading {path} in a worker')
 
-        jobs = []
+        jobs: list[WorkerJob] = []
 
         def done(outcome: JobOutcome) -> None:
             self._post(lambda: self._file_loaded(jobs[0], path, previous, outcome))

@@ -80,9 +80,9 @@ class Reporter:
 
     def __init__(self, logger: Logger, *, drop_noun: str = 'message') -> None:
         self.logger = logger
-        self.counts = collections.Counter()
+        self.counts: collections.Counter[str] = collections.Counter()
         self._drop_noun = drop_noun
-        self._last_warned = {}
+        self._last_warned: dict[str, float] = {}
 
     def info(self, text: str) -> None:
         """Log ``text`` at info level."""

@@ -10,7 +10,7 @@ the triangulation node and the matcher declare the same ones, and the
 shipped parameter file gives them once, in its ``/**`` section.
 """
 
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -37,7 +37,7 @@ RIG_PARAMETERS = (
 )
 
 
-def frozen_vector(value: object, size: int, name: str) -> np.ndarray:
+def frozen_vector(value: Any, size: int, name: str) -> np.ndarray:
     """
     Return ``value`` as a read-only float64 vector of ``size`` finite numbers.
 
@@ -54,7 +54,7 @@ def frozen_vector(value: object, size: int, name: str) -> np.ndarray:
     return array
 
 
-def rig_cameras(values: Mapping[str, object]) -> tuple[tuple, tuple, dict]:
+def rig_cameras(values: Mapping[str, Any]) -> tuple[tuple, tuple, dict]:
     """
     Return ``(camera_names, triangulation_pair, {camera: position})``, validated.
 

@@ -20,7 +20,7 @@ No rclpy here: messages in, messages out, plain values for diagnostics.
 import collections
 from dataclasses import dataclass
 import math
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -83,7 +83,7 @@ class TrackConfig:
     correction_source: str
 
 
-def track_config_from_parameters(values: Mapping[str, object]) -> TrackConfig:
+def track_config_from_parameters(values: Mapping[str, Any]) -> TrackConfig:
     """
     Build and validate the track config from parameter values.
 
@@ -355,7 +355,7 @@ class TrackHandler:
     # -- messages ----------------------------------------------------------
 
     def answer(self, msg: object, config: NodeConfig, track_config: TrackConfig,
-               models: Mapping[str, object], reporter: Reporter) -> object | None:
+               models: Mapping[str, Any], reporter: Reporter) -> object | None:
         """
         Answer one ``keypoint_tracks`` message: its ``track_points`` cloud, or None.
 

@@ -14,13 +14,16 @@ what comes back.
 from dataclasses import dataclass
 import math
 import types
-from typing import Mapping
+from typing import Any, Mapping, TYPE_CHECKING
 
 import numpy as np
 
 from stereo_normal_ros.core.geometry import NormalStereoRig
 from stereo_normal_ros.ros.parameter_spec import check_ranges, ParameterSpec
 from stereo_normal_ros.ros.rig_config import frozen_vector, rig_cameras, RIG_PARAMETERS
+
+if TYPE_CHECKING:     # a hint only: camera_model loads sensor_msgs
+    from stereo_normal_ros.ros.camera_model import CameraModel
 
 __all__ = ['NODE_NAME', 'NodeConfig', 'PARAMETERS', 'PairGeometry', 'build_pair',
            'config_from_parameters', 'principal_point', 'rig_cameras']
@@ -162,7 +165,7 @@ class NodeConfig:
         return np.stack([axes @ self.positions[name] for name in self.camera_names])
 
 
-def config_from_parameters(values: Mapping[str, object]) -> NodeConfig:
+def config_from_parameters(values: Mapping[str, Any]) -> NodeConfig:
     """
     Build and validate the node config from parameter values.
 
@@ -257,7 +260,7 @@ class PairGeometry:
     warnings: tuple
 
 
-def principal_point(config: NodeConfig, name: str, model: object) -> np.ndarray:
+def principal_point(config: NodeConfig, name: str, model: 'CameraModel | None') -> np.ndarray:
     """
     Return the principal point (2,) px of camera ``name``.
 
@@ -274,8 +277,8 @@ def principal_point(config: NodeConfig, name: str, model: object) -> np.ndarray:
     return base + config.principal_point_corrections[name]
 
 
-def build_pair(config: NodeConfig, left_model: object,
-               right_model: object) -> PairGeometry:
+def build_pair(config: NodeConfig, left_model: 'CameraModel',
+               right_model: 'CameraModel') -> PairGeometry:
     """
     Build the triangulating pair from the config and the pair's camera models.
 

@@ -29,7 +29,7 @@ what the message changes (e.g. ``ros/pair_path.py`` for the pair's inputs).
 
 import json
 import sys
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -57,7 +57,7 @@ __all__ = ['NODE_NAME', 'POINT_FIELDS', 'TriangulationNode', 'main']
 class TriangulationNode(NodeShell):
     """Triangulate matched keypoint pairs of a normal stereo rig by solution (18)."""
 
-    def __init__(self, *, warm_up_kernel: bool = True, **kwargs: object) -> None:
+    def __init__(self, *, warm_up_kernel: bool = True, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, PARAMETERS, **kwargs)
         values = self.parameter_values()
         config = config_from_parameters(values)
@@ -87,7 +87,8 @@ class TriangulationNode(NodeShell):
         for camera in self.camera_names:
             self.create_subscription(
                 CameraInfo, f'{camera}/camera_info',
-                lambda msg, camera=camera: guarded(self._on_camera_info, msg, camera),
+                lambda msg, camera=camera:  # type: ignore[misc]  # generic in rclpy
+                guarded(self._on_camera_info, msg, camera),
                 qos_profile_sensor_data, event_callbacks=quiet)
         self._drain_limit = depth
         self._keypoints_sub = self.create_subscription(
@@ -141,7 +142,7 @@ class TriangulationNode(NodeShell):
 
     # -- parameters: validate everything, then apply ----------------------
 
-    def stage_parameters(self, values: dict) -> tuple:
+    def stage_parameters(self, values: Mapping[str, Any]) -> tuple:
         """Build the configs of an update and stage its observation file; raise to reject."""
         config = config_from_parameters(values)
         track_config = track_config_from_parameters(values)

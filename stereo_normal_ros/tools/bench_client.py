@@ -15,6 +15,7 @@ import pathlib
 import struct
 import tempfile
 import time
+from typing import Any
 
 import numpy as np
 from stereo_normal_ros.tools.ros_env import (
@@ -215,8 +216,8 @@ class Measurer:
         self.info_pubs = {name: self.node.create_publisher(
             CameraInfo, f'/{name}/camera_info', reliable) for name in scene.camera_names}
         self.rig_ready = False
-        self.diagnostics = {}
-        self.diagnostics_stamps_ns = []     # header stamps of the node's reports
+        self.diagnostics: dict = {}
+        self.diagnostics_stamps_ns: list[int] = []     # header stamps of the node's reports
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                       reliable)
 
@@ -462,8 +463,8 @@ class Session:
         self.scene = RoverScene.from_config_file(default_config_file(),
                                                  np.random.default_rng(0))
         self.processes = []
-        self.measurer = None
-        self.profiles = {}
+        self.measurer: Any = None     # a Measurer while the session is open
+        self.profiles: dict = {}
         self._read_profile = read_profile
         try:
             self.processes = [SutProcess(kind, depth, self._log_dir.name,

@@ -39,7 +39,7 @@ from stereo_normal_ros.tools.arguments import positive_int
 from stereo_normal_ros.tools.machine import machine_facts, machine_line
 
 _SIZES = {'real': None, '720p': (1280, 720)}
-_VARIANTS = (
+_VARIANTS: tuple[tuple[str, dict], ...] = (
     ('orb, 1 level (default)', {}),
     ('orb, 8 levels', {'orb_levels': 8}),
     ('orb, 1 level, no subpixel', {'subpixel': False}),

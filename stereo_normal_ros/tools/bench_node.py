@@ -52,6 +52,7 @@ on stderr), else 0.
 
 import json
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -269,8 +270,9 @@ def bench(pairs=DEFAULT_PAIRS, *, messages=DEFAULT_MESSAGES, repeat=DEFAULT_REPE
         measurer = session.measurer
         for size in pairs:
             stream = Stream(session.scene, size)
-            figures = {kind: {'rate': [], 'p50': [], 'p99': [], 'cpu': [], 'measurer': [],
-                              'received': [], 'lost': 0} for kind in kinds}
+            figures: dict[str, dict[str, Any]] = {
+                kind: {'rate': [], 'p50': [], 'p99': [], 'cpu': [], 'measurer': [],
+                       'received': [], 'lost': 0} for kind in kinds}
             for kind in kinds:
                 measurer.ping_pong(kind, stream, min(WARMUP_MESSAGES, messages))
             for round_index in range(repeat):

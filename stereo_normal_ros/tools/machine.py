@@ -41,7 +41,7 @@ def cpu_model(cpuinfo: typing.Optional[str] = None) -> str:
             cpuinfo = _CPUINFO.read_text(encoding='utf-8', errors='replace')
         except OSError:
             cpuinfo = ''
-    fields = {}
+    fields: typing.Dict[str, str] = {}
     for line in cpuinfo.splitlines():
         name, colon, value = line.partition(':')
         if colon and value.strip():

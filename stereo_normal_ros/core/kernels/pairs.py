@@ -599,7 +599,8 @@ def triangulate_records(kernel: SignedPairKernel, pairs: np.ndarray, out: np.nda
             counts = [sum(part[reason] for part in parts) for reason in range(6)]
         else:
             counts = _records_serial(src, step, n, records, flags, kernel.constants)
-    return RecordCounts(*counts, n - sum(counts))
+    # mypy miscounts a starred sequence before a positional argument
+    return RecordCounts(*counts, n - sum(counts))  # type: ignore[call-arg]
 
 
 def triangulate_records_prange(kernel: SignedPairKernel, pairs: np.ndarray,
@@ -623,7 +624,8 @@ def triangulate_records_prange(kernel: SignedPairKernel, pairs: np.ndarray,
         counts = _records_prange(src, step, n, out.reshape(-1), _NO_VALID, kernel.constants)
     finally:
         numba.set_num_threads(threads_before)
-    return RecordCounts(*counts, n - sum(counts))
+    # mypy miscounts a starred sequence before a positional argument
+    return RecordCounts(*counts, n - sum(counts))  # type: ignore[call-arg]
 
 
 def warm_up() -> Dict[str, Any]:

@@ -20,6 +20,8 @@ from typing import Any, Callable, Dict, Iterable, List, Optional, Tuple
 
 import numpy as np
 
+# Why numba is not used (None when it is).
+NUMBA_UNAVAILABLE: Optional[str]
 try:
     import numba
 except Exception as exc:    # noqa: B902 - any failure to import numba means numpy
@@ -45,7 +47,7 @@ _JIT_OPTIONS = {'nogil': True, 'error_model': 'numpy', 'fastmath': False}
 _CACHE_ERRORS: List[str] = []
 
 
-def jit(function: Callable[..., Any], **options: Any) -> Callable[..., Any]:
+def jit(function: Callable[..., Any], **options: Any) -> Any:
     """Compile ``function`` with numba, cached on disk where that is possible."""
     try:
         return numba.njit(cache=True, **_JIT_OPTIONS, **options)(function)
@@ -207,11 +209,11 @@ class _ChunkPool:
         self._job: Optional[tuple] = None
         self._generation = 0
         self._busy = False
-        self._worker = None
+        self._worker: Optional[threading.Thread] = None
 
     def run(self, work: Callable[[int, int], Any], count: int, chunk: int) -> List[Any]:
         """Run ``work`` over ``[0, count)`` in ``chunk``-sized parts; return the results."""
-        job = (work, count, chunk, itertools.count(), [], [])
+        job: tuple = (work, count, chunk, itertools.count(), [], [])
         with self._changed:
             if self._worker is None or not self._worker.is_alive():
                 self._worker = threading.Thread(target=self._serve, daemon=True,

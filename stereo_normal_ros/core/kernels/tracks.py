@@ -692,7 +692,8 @@ def triangulate_track_records(kernel: TrackKernel, tracks: np.ndarray, out: np.n
         return TrackCounts(0, 0, 0, 0, 0, 0, 0)
     if backend == 'numpy':
         counts = _records_numpy(tracks, out, status_out, outside, kernel.constants)
-        return TrackCounts(*counts, count - sum(counts))
+        # mypy miscounts a starred sequence before a positional argument
+        return TrackCounts(*counts, count - sum(counts))  # type: ignore[call-arg]
     require_numba()
     # The loop reads packed tracks and writes packed records (literal strides).
     src = read_only(np.ascontiguousarray(tracks).reshape(-1))
@@ -704,7 +705,8 @@ def triangulate_track_records(kernel: TrackKernel, tracks: np.ndarray, out: np.n
     if records is not out:
         out[:, :len(TRACK_RECORD_FIELDS)] = records
     counts = tuple(int(c) for c in counts)
-    return TrackCounts(*counts, count - sum(counts))
+    # mypy miscounts a starred sequence before a positional argument
+    return TrackCounts(*counts, count - sum(counts))  # type: ignore[call-arg]
 
 
 def _buffer(name, shape, dtype):
