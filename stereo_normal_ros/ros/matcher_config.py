@@ -44,7 +44,8 @@ _SETTINGS = {
                          (1.0, 100.0)),
     'orb_levels': ('ORB pyramid levels (1: one scale, FAST then rotated BRIEF)', (1, 16)),
     'orb_scale_factor': ('ORB pyramid decimation ratio', (1.0 + 1e-6, 4.0)),
-    'fast_threshold': ('FAST threshold of ORB, intensity levels', (1, 254)),
+    'fast_threshold': ('FAST threshold of ORB and the row search, intensity levels',
+                       (1, 254)),
     'max_row_difference_px': ('largest distance across the base (rows) of a candidate pair, '
                               'px', (0.0, 1e4)),
     'min_disparity_px': ('smallest disparity along the base (u_left - u_right), px',
@@ -53,6 +54,10 @@ _SETTINGS = {
                          (-1e5, 1e5)),
     'ratio': ("Lowe's ratio: best distance < ratio * second best on the same line",
               (1e-6, 1.0)),
+    'uniqueness_ratio': ('row search: 1 - best correlation < uniqueness_ratio * (1 - second '
+                         'best more than 1 px away)', (1e-6, 1.0)),
+    'search_step_px': ('row search: sampling step of its correlation patch, px (at most '
+                       'patch_radius_px)', (1, 15)),
     'cross_check': ('keep only mutual best matches (left-right check)', None),
     'subpixel': ('refine the disparity by patch correlation along the row', None),
     'patch_radius_px': ('half size of the refinement patch, px', (1, 15)),

@@ -1,23 +1,25 @@
 # SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
 # SPDX-License-Identifier: Apache-2.0
 """
-The matcher's per-match loops: Hamming distances of candidate pairs and patch correlation.
+The matcher's loops: Hamming distances, patch correlation, the row search and bucketing.
 
-Both come in two implementations that compute the same numbers: a numba
+Each comes in two implementations that compute the same numbers: a numba
 loop (compiled with :func:`stereo_normal_ros.core.kernels.runtime.jit`: cached on
 disk, no fast-math) and a numpy reference, run where numba cannot be
 imported. Identity holds by construction: the Hamming distances are
 integer popcounts, and the correlation's five sums (of the patch, the
 window, their squares and their product) are exact integer sums of 8-bit
 pixels, combined into the score by the same float64 operations in the
-same order in both.
+same order in both. The row search's sums are exact integer sums too, its
+best and second-best choices the same comparisons in the same order; the
+bucketing sorts with a stable sort in both.
 """
 
 import numpy as np
 
 from stereo_normal_ros.core.kernels.runtime import backend_or_default, jit, numba
 
-__all__ = ['correlation_scores', 'pair_hamming_distances']
+__all__ = ['correlation_scores', 'pair_hamming_distances', 'row_search', 'strongest_per_cell']
 
 _M1 = np.uint64(0x5555555555555555)
 _M2 = np.uint64(0x3333333333333333)
@@ -198,9 +200,257 @@ def correlation_scores(gray_a: np.ndarray, gray_b: np.ndarray, row: np.ndarray,
     return out
 
 
+# --------------------------------------------------------------------------
+# The row search: a sampled patch correlated along one row of the other image
+# --------------------------------------------------------------------------
+
+def _search_bounds(width, first, last, radius):
+    """Return the searched centres clipped to the image: [low, high], high < low when none."""
+    return np.maximum(first, radius), np.minimum(last, width - 1 - radius)
+
+
+def _row_search_numpy(gray_t, gray_s, rows, columns, first, last, radius, step):
+    taps = radius // step
+    offsets = np.arange(-taps, taps + 1) * step
+    oi = np.repeat(offsets, offsets.size)
+    oj = np.tile(offsets, offsets.size)
+    n = float(oi.size)
+    low, high = _search_bounds(gray_s.shape[1], first, last, radius)
+    k_all = rows.shape[0]
+    best = np.full(k_all, -1, dtype=np.int64)
+    best_score = np.full(k_all, -np.inf)
+    second_score = np.full(k_all, -np.inf)
+    span = int(max(0, (high - low + 1).max(initial=0)))
+    for start in range(0, k_all, 256):
+        k = np.arange(start, min(start + 256, k_all))
+        if span == 0:
+            break
+        patch = gray_t[rows[k, None] + oi, columns[k, None] + oj].astype(np.int64)
+        x = low[k, None] + np.arange(span)                        # (K, Q) centres
+        inside = x <= high[k, None]
+        xs = np.minimum(x, gray_s.shape[1] - 1 - radius)
+        window = gray_s[rows[k, None, None] + oi, xs[:, :, None] + oj].astype(np.int64)
+        sp = patch.sum(axis=1).astype(np.float64)
+        spp = (patch * patch).sum(axis=1).astype(np.float64)
+        a = np.einsum('kt,kqt->kq', patch, window).astype(np.float64)
+        b = window.sum(axis=2).astype(np.float64)
+        c = (window * window).sum(axis=2).astype(np.float64)
+        vp = n * spp - sp * sp
+        with np.errstate(divide='ignore', invalid='ignore'):
+            score = (n * a - sp[:, None] * b) / np.sqrt(vp[:, None] * (n * c - b * b))
+        score[~inside | np.isnan(score)] = -np.inf
+        q = score.argmax(axis=1)
+        top = score[np.arange(k.size), q]
+        found = np.isfinite(top)
+        best[k[found]] = low[k[found]] + q[found]
+        best_score[k[found]] = top[found]
+        far = np.abs(np.arange(span)[None, :] - q[:, None]) > 1
+        rest = np.where(far, score, -np.inf).max(axis=1, initial=-np.inf)
+        second_score[k[found]] = rest[found]
+    return best, best_score, second_score, low, high
+
+
+def _row_search_loop(gray_t, gray_s, rows, columns, low, high, radius, step, scratch, scores,
+                     best, best_score, second_score):
+    taps = radius // step
+    size = 2 * taps + 1
+    n = float(size * size)
+    for k in range(rows.shape[0]):
+        best[k] = -1
+        best_score[k] = -np.inf
+        second_score[k] = -np.inf
+        count = high[k] - low[k] + 1
+        if count <= 0:
+            continue
+        span = count + 2 * radius
+        line = scratch[0, :span]
+        acc = scratch[1, :count]
+        sw = scratch[2, :count]
+        sww = scratch[3, :count]
+        acc[:] = 0
+        sw[:] = 0
+        sww[:] = 0
+        r0 = rows[k] - radius
+        c0 = columns[k] - radius
+        x0 = low[k] - radius
+        sp = 0
+        spp = 0
+        for i in range(size):
+            source = gray_s[r0 + i * step, x0:x0 + span]
+            for x in range(span):
+                line[x] = source[x]
+            for j in range(size):
+                p = np.int32(gray_t[r0 + i * step, c0 + j * step])
+                sp += p
+                spp += np.int64(p) * p
+                segment = line[j * step:j * step + count]
+                for q in range(count):
+                    w = segment[q]
+                    acc[q] += p * w
+                    sw[q] += w
+                    sww[q] += w * w
+        sp_f = float(sp)
+        vp = n * float(spp) - sp_f * sp_f
+        top = -np.inf
+        at = -1
+        score = scores[:count]
+        for q in range(count):
+            b = float(sw[q])
+            s = (n * float(acc[q]) - sp_f * b) / np.sqrt(vp * (n * float(sww[q]) - b * b))
+            score[q] = s
+            if s > top:
+                top = s
+                at = q
+        if at < 0:
+            continue
+        rest = -np.inf
+        for q in range(count):
+            if abs(q - at) > 1 and score[q] > rest:
+                rest = score[q]
+        best[k] = low[k] + at
+        best_score[k] = top
+        second_score[k] = rest
+
+
+def row_search(gray_t: np.ndarray, gray_s: np.ndarray, rows: np.ndarray, columns: np.ndarray,
+               first: np.ndarray, last: np.ndarray, radius: int, step: int,
+               *, backend: str | None = None) -> tuple:
+    """
+    Find where a sampled patch of one image correlates best along the same row of another.
+
+    The template of point k is image t's ``2 radius + 1`` square centred on
+    (``columns[k]``, ``rows[k]``), sampled every ``step`` px (``radius //
+    step`` taps on each side). It is compared by zero-mean normalised
+    cross-correlation with the same samples of image s centred on
+    (x, ``rows[k]``) for every whole x in ``[first[k], last[k]]`` whose
+    square lies inside image s. The caller keeps the template inside image t.
+
+    Parameters
+    ----------
+    gray_t, gray_s : ndarray, shape (H, W), uint8
+        The template's image and the searched image.
+    rows, columns : ndarray, shape (K,), int64
+        Template centres, px.
+    first, last : ndarray, shape (K,), int64
+        Searched centres of each template in image s, px (inclusive).
+    radius, step : int
+        Half size of the square and the sampling step, px (1 <= step <= radius).
+    backend : {'numba', 'numpy'}, optional
+        Implementation (default: numba where it imports).
+
+    Returns
+    -------
+    best : ndarray, shape (K,), int64
+        Column of the best correlation (the first of equals); -1 when no
+        centre was searched or every window was flat.
+    best_score, second_score : ndarray, shape (K,), float64
+        The best correlation and the best more than 1 px away from it
+        (-inf when there is none).
+    low, high : ndarray, shape (K,), int64
+        The searched centres after clipping to the image (none when high < low).
+
+    """
+    rows, columns, first, last = (np.ascontiguousarray(a, dtype=np.int64)
+                                  for a in (rows, columns, first, last))
+    if backend_or_default(backend) == 'numpy' or numba is None:
+        return _row_search_numpy(gray_t, gray_s, rows, columns, first, last, radius, step)
+    low, high = _search_bounds(gray_s.shape[1], first, last, radius)
+    k = rows.shape[0]
+    best = np.empty(k, dtype=np.int64)
+    best_score = np.empty(k)
+    second_score = np.empty(k)
+    widest = int(max(0, (high - low + 1).max(initial=0)))
+    # int32 sums are exact: at most (2 * 15 + 1) ** 2 taps of 255 ** 2.
+    scratch = np.empty((4, widest + 2 * radius), dtype=np.int32)
+    scores = np.empty(widest + 1)
+    _row_search_compiled(np.ascontiguousarray(gray_t), np.ascontiguousarray(gray_s), rows,
+                         columns, low, high, radius, step, scratch, scores, best, best_score,
+                         second_score)
+    return best, best_score, second_score, low, high
+
+
+# --------------------------------------------------------------------------
+# Bucketing: the strongest points of each grid cell
+# --------------------------------------------------------------------------
+
+def _strongest_numpy(cell, response, cells, per_cell, count):
+    order = np.argsort(-response, kind='stable')
+    in_order = cell[order]
+    by_cell = np.argsort(in_order, kind='stable')
+    sorted_cell = in_order[by_cell]
+    rank = np.empty(order.shape[0], dtype=np.int64)
+    rank[by_cell] = np.arange(order.shape[0]) - np.searchsorted(sorted_cell, sorted_cell)
+    keep = rank < per_cell
+    kept = np.flatnonzero(keep)
+    if kept.shape[0] >= count:
+        return order[kept[:count]]
+    rest = np.flatnonzero(~keep)[:count - kept.shape[0]]
+    return order[np.sort(np.concatenate([kept, rest]))]
+
+
+def _strongest_loop(cell, response, cells, per_cell, count):
+    order = np.argsort(-response, kind='mergesort')
+    taken = np.zeros(cells, dtype=np.int64)
+    keep = np.zeros(order.shape[0], dtype=np.bool_)
+    kept = 0
+    for position in range(order.shape[0]):
+        c = cell[order[position]]
+        if taken[c] < per_cell:
+            taken[c] += 1
+            if kept < count:
+                keep[position] = True
+            kept += 1
+    if kept < count:
+        for position in range(order.shape[0]):
+            if kept >= count:
+                break
+            c = cell[order[position]]
+            if not keep[position] and taken[c] >= per_cell:
+                keep[position] = True
+                kept += 1
+    return order[keep]
+
+
+def strongest_per_cell(cell: np.ndarray, response: np.ndarray, cells: int, per_cell: int,
+                       count: int, *, backend: str | None = None) -> np.ndarray:
+    """
+    Pick up to `count` points: each cell's strongest `per_cell`, then the strongest of the rest.
+
+    Points rank by response, larger first, equal responses by index (a
+    stable sort). Every cell keeps its first ``per_cell`` points in that
+    order; if more than `count` are kept, the first `count` of them stay;
+    if fewer, the strongest points not kept fill up to `count`.
+
+    Parameters
+    ----------
+    cell : ndarray, shape (N,), int64
+        Grid cell of each point, in ``0 .. cells - 1``.
+    response : ndarray, shape (N,), float64
+        Strengths; larger is better (no NaN).
+    cells, per_cell, count : int
+        Number of cells, points kept per cell, points kept in all.
+    backend : {'numba', 'numpy'}, optional
+        Implementation (default: numba where it imports).
+
+    Returns
+    -------
+    ndarray, shape (min(N, count),), int64
+        Indices of the chosen points, strongest first.
+
+    """
+    cell = np.ascontiguousarray(cell, dtype=np.int64)
+    response = np.ascontiguousarray(response, dtype=np.float64)
+    if backend_or_default(backend) == 'numpy' or numba is None:
+        return _strongest_numpy(cell, response, cells, per_cell, count)
+    return _strongest_compiled(cell, response, cells, per_cell, count)
+
+
 if numba is not None:
     _hamming_compiled = jit(_hamming_loop)
     _score_compiled = jit(_score, inline='always')
     _scores_compiled = jit(_scores_loop)
+    _row_search_compiled = jit(_row_search_loop)
+    _strongest_compiled = jit(_strongest_loop)
 else:
     _hamming_compiled = _score_compiled = _scores_compiled = None
+    _row_search_compiled = _strongest_compiled = None

@@ -16,6 +16,9 @@ __all__ = ['DETECTORS', 'MatcherConfig']
 
 #: Detector names and what they are.
 DETECTORS = types.MappingProxyType({
+    'row_search': 'FAST corners of the left image found along the rows of the right one by '
+                  'sampled-patch correlation (horizontal pairs; 62-bit census descriptors, '
+                  'Hamming, for other directions)',
     'orb': 'oriented FAST keypoints, rotated BRIEF descriptors (256-bit, Hamming)',
     'sift': 'SIFT keypoints and 128-float descriptors (L2)',
     'akaze': 'AKAZE keypoints and MLDB binary descriptors (486-bit, Hamming)',
@@ -30,7 +33,8 @@ class MatcherConfig:
     Attributes
     ----------
     detector : str
-        One of `DETECTORS`.
+        One of `DETECTORS`; ``row_search`` (the default) needs no
+        descriptor of the right image of a horizontal pair.
     max_features : int
         Features kept per image after bucketing (>= 1).
     grid_columns, grid_rows : int
@@ -46,15 +50,24 @@ class MatcherConfig:
     orb_scale_factor : float
         ORB pyramid decimation ratio (> 1).
     fast_threshold : int
-        ORB's FAST threshold, intensity levels (1..254).
+        FAST threshold of ORB and the row search, intensity levels (1..254).
     max_row_difference_px : float
         Largest distance across the base (rows, for a horizontal pair)
-        between the two points of a candidate pair, px (>= 0).
+        between the two points of a candidate pair, px (>= 0); the row
+        search looks along the same row (its refinement one row up and down).
     min_disparity_px, max_disparity_px : float
         Range of the disparity along the base (``u_left - u_right`` for a
         horizontal pair), px; min < max.
     ratio : float
-        Lowe's ratio: a match needs best < ratio * second best (0 < ratio <= 1).
+        Lowe's ratio of descriptor matching: a match needs best < ratio *
+        second best (0 < ratio <= 1).
+    uniqueness_ratio : float
+        The row search's ratio: a match needs ``1 - best < uniqueness_ratio
+        * (1 - second best)`` of the correlations, the second best more than
+        1 px from the best (0 < uniqueness_ratio <= 1).
+    search_step_px : int
+        The row search samples its patch (``patch_radius_px``) every this
+        many pixels (1..patch_radius_px); the refinement uses every pixel.
     cross_check : bool
         Keep only mutual best matches.
     subpixel : bool
@@ -69,7 +82,7 @@ class MatcherConfig:
 
     """
 
-    detector: str = 'orb'
+    detector: str = 'row_search'
     max_features: int = 2000
     grid_columns: int = 8
     grid_rows: int = 6
@@ -81,6 +94,8 @@ class MatcherConfig:
     min_disparity_px: float = 0.0
     max_disparity_px: float = 256.0
     ratio: float = 0.8
+    uniqueness_ratio: float = 0.5
+    search_step_px: int = 2
     cross_check: bool = True
     subpixel: bool = True
     patch_radius_px: int = 4
@@ -105,6 +120,11 @@ class MatcherConfig:
         _number(self, 'min_disparity_px', -1e5, 1e5)
         _number(self, 'max_disparity_px', -1e5, 1e5)
         _number(self, 'ratio', 1e-6, 1.0)
+        _number(self, 'uniqueness_ratio', 1e-6, 1.0)
+        _integer(self, 'search_step_px', 1, 15)
+        if self.search_step_px > self.patch_radius_px:
+            raise ValueError(f'search_step_px ({self.search_step_px}) must not exceed '
+                             f'patch_radius_px ({self.patch_radius_px})')
         _number(self, 'min_correlation', -1.0, 1.0)
         if not self.min_disparity_px < self.max_disparity_px:
             raise ValueError(f'min_disparity_px ({self.min_disparity_px:g}) must be less than '

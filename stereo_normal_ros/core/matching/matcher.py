@@ -8,6 +8,7 @@ numpy and OpenCV; no ROS.
 
 import math
 import operator
+import time
 import types
 
 import cv2
@@ -17,6 +18,7 @@ from stereo_normal_ros.core.matching.config import MatcherConfig
 from stereo_normal_ros.core.matching.descriptors import (
     bucket_indices, Features, match_features, PairMatches)
 from stereo_normal_ros.core.matching.refinement import refine_along_rows
+from stereo_normal_ros.core.matching.row_search import detect_corners, match_along_rows
 
 __all__ = ['StereoMatcher']
 
@@ -40,7 +42,11 @@ class StereoMatcher:
                          int(math.ceil(config.candidate_factor * config.max_features)))
         self._fast = None
         self._border = 0
-        if config.detector == 'orb':
+        if config.detector == 'row_search':
+            self._detector = None
+            self._fast = cv2.FastFeatureDetector_create(
+                threshold=config.fast_threshold, nonmaxSuppression=True)
+        elif config.detector == 'orb':
             self._detector = cv2.ORB_create(
                 nfeatures=candidates, scaleFactor=config.orb_scale_factor,
                 nlevels=config.orb_levels, edgeThreshold=_ORB_BORDER_PX,
@@ -58,7 +64,7 @@ class StereoMatcher:
             self._detector = cv2.AKAZE_create()
         self._binary = config.detector != 'sift'
 
-    def detect(self, gray):
+    def detect(self, gray: np.ndarray, *, timings: dict | None = None) -> Features:
         """
         Detect, bucket and describe the features of one single-channel image.
 
@@ -66,6 +72,8 @@ class StereoMatcher:
         ----------
         gray : ndarray, shape (H, W), uint8
             The image.
+        timings : dict, optional
+            Seconds added per stage: ``detection``, ``bucketing``, ``descriptors``.
 
         Returns
         -------
@@ -74,8 +82,12 @@ class StereoMatcher:
         """
         gray = _check_gray(gray, 'gray')
         config = self.config
+        if config.detector == 'row_search':
+            return detect_corners(gray, config, self._fast, timings)
+        clock = time.perf_counter()
         detector = self._fast if self._fast is not None else self._detector
         keypoints = detector.detect(gray, None)
+        clock = _lap(timings, 'detection', clock)
         if keypoints:
             uv = cv2.KeyPoint_convert(keypoints).astype(np.float64).reshape(-1, 2)
             response = np.fromiter((k.response for k in keypoints), dtype=np.float64,
@@ -87,6 +99,7 @@ class StereoMatcher:
             chosen = usable[bucket_indices(uv[usable], response[usable], (width, height),
                                            config.max_features, config.grid_columns,
                                            config.grid_rows)]
+        clock = _lap(timings, 'bucketing', clock)
         if keypoints and chosen.size:
             keypoints = operator.itemgetter(*chosen)(keypoints) if chosen.size > 1 else \
                 [keypoints[int(chosen[0])]]
@@ -103,10 +116,13 @@ class StereoMatcher:
                                count=len(keypoints))
         if not self._binary:
             descriptors = descriptors.astype(np.float32, copy=False)
+        _lap(timings, 'descriptors', clock)
         return Features(uv=uv, descriptors=descriptors, response=response, binary=self._binary)
 
-    def match(self, gray_a, gray_b, *, features_a=None, features_b=None,
-              direction=(1.0, 0.0), offset=(0.0, 0.0), refine=None):
+    def match(self, gray_a: np.ndarray, gray_b: np.ndarray, *,
+              features_a: Features | None = None, features_b: Features | None = None,
+              direction: tuple = (1.0, 0.0), offset: tuple = (0.0, 0.0),
+              refine: bool | None = None, timings: dict | None = None) -> PairMatches:
         """
         Match two rectified images; refine horizontal pairs to subpixel.
 
@@ -121,6 +137,10 @@ class StereoMatcher:
         refine : bool, optional
             Subpixel refinement; default: ``config.subpixel`` when the pair
             is horizontal (``direction`` = (1, 0)).
+        timings : dict, optional
+            Seconds added per stage: ``detection``, ``bucketing``,
+            ``descriptors``, ``candidates``, ``distances``,
+            ``ratio_cross_check``, ``refinement``.
 
         Returns
         -------
@@ -137,11 +157,19 @@ class StereoMatcher:
         if gray_a.shape != gray_b.shape:
             raise ValueError(f'the images differ in size: {gray_a.shape[1]}x{gray_a.shape[0]} '
                              f'and {gray_b.shape[1]}x{gray_b.shape[0]}')
-        features_a = self.detect(gray_a) if features_a is None else features_a
-        features_b = self.detect(gray_b) if features_b is None else features_b
-        matches = match_features(features_a, features_b, self.config, direction=direction,
-                                 offset=offset)
+        features_a = self.detect(gray_a, timings=timings) if features_a is None else features_a
         horizontal = np.allclose(direction, (1.0, 0.0), atol=1e-9)
+        offset = np.asarray(offset, dtype=np.float64).reshape(2)
+        if self.config.detector == 'row_search' and horizontal and offset[1] == 0.0:
+            matches = match_along_rows(gray_a, gray_b, features_a, self.config,
+                                       float(offset[0]), timings)
+        else:
+            features_b = self.detect(gray_b, timings=timings) if features_b is None \
+                else features_b
+            clock = time.perf_counter()
+            matches = match_features(features_a, features_b, self.config, direction=direction,
+                                     offset=offset)
+            _lap(timings, 'distances', clock)
         if refine is None:
             refine = self.config.subpixel and horizontal
         if not refine or len(matches) == 0:
@@ -149,8 +177,10 @@ class StereoMatcher:
         if not horizontal:
             raise ValueError(f'subpixel refinement needs a horizontal pair (direction (1, 0)), '
                              f'got {tuple(direction)}')
+        clock = time.perf_counter()
         uv_a, uv_b, correlation, kept, reasons = refine_along_rows(
             gray_a, gray_b, matches.uv_a, matches.uv_b, self.config)
+        _lap(timings, 'refinement', clock)
         counts = dict(matches.counts)
         counts.update({f'rejected_{k}': v for k, v in reasons.items()})
         counts['matched'] = int(np.count_nonzero(kept))
@@ -159,6 +189,14 @@ class StereoMatcher:
             index_b=matches.index_b[kept], distance=matches.distance[kept],
             ratio=matches.ratio[kept], correlation=correlation,
             counts=types.MappingProxyType(counts))
+
+
+def _lap(timings, stage, since):
+    """Add the seconds since `since` to a stage of `timings` (if given); return now."""
+    now = time.perf_counter()
+    if timings is not None:
+        timings[stage] = timings.get(stage, 0.0) + now - since
+    return now
 
 
 def _check_gray(image, name):
