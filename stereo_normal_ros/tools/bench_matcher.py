@@ -10,9 +10,12 @@ and resized to 1280 x 720:
   (``cv2.setNumThreads(1)``): a frame is both images converted from their
   sensor_msgs/Image (rgb8) to grey, detected, bucketed, described, matched
   and refined, as the node does it. Median of ``--repeat`` frames, for the
-  default settings and for alternatives (ORB's pyramid of 8 levels, no
-  subpixel refinement); the fastest frame too, which other work on a shared
-  machine disturbs least.
+  default settings (the row search) and for alternatives (ORB at one level
+  and with its pyramid of 8 levels, no subpixel refinement); the fastest
+  frame too, which other work on a shared machine disturbs least; and the
+  per-stage breakdown (:data:`STAGES`: grey conversion, detection,
+  bucketing, descriptors or census, candidates, distances or correlations,
+  ratio test and cross-check, refinement).
 - The dense peers in the same run, as stereo_image_proc runs them
   (:mod:`stereo_normal_ros.tools.stereo_peers`): StereoBM and StereoSGBM on
   the same frames and core, ``reprojectImageTo3D`` included, with the
@@ -40,11 +43,17 @@ from stereo_normal_ros.tools.machine import machine_facts, machine_line
 
 _SIZES = {'real': None, '720p': (1280, 720)}
 _VARIANTS = (
-    ('orb, 1 level (default)', {}),
-    ('orb, 8 levels', {'orb_levels': 8}),
-    ('orb, 1 level, no subpixel', {'subpixel': False}),
+    ('row search (default)', {}),
+    ('orb, 1 level', {'detector': 'orb'}),
+    ('orb, 8 levels', {'detector': 'orb', 'orb_levels': 8}),
+    ('row search, no subpixel', {'subpixel': False}),
 )
+#: The stages of a frame, in order, as the breakdown names them.
+STAGES = ('grey_conversion', 'detection', 'bucketing', 'descriptors', 'candidates',
+          'distances', 'ratio_cross_check', 'refinement')
 _FRAME_TARGET_FPS = 30.0
+# StereoBM's time over the matcher's that the matcher aims at, per size.
+_BM_RATIO_TARGET = {'741x500': 2.5, '1280x720': 6.0}
 _SGBM_FRAMES = 10
 _LATENCY_TARGET_MS = 1e3 / 30.0
 
@@ -100,7 +109,12 @@ def _max_disparity(width):
 
 
 def frame_rate(size_name, repeat):
-    """Return one row per matcher variant: ms per frame, fps, features, matches, accuracy."""
+    """
+    Return one row per matcher variant: ms per frame, fps, features, matches, accuracy.
+
+    ``stages_ms`` holds the median ms of each of `STAGES` over the frames
+    (each stage's own median: they need not add up to the frame's).
+    """
     from stereo_normal_ros.core.matching import MatcherConfig, StereoMatcher
     from stereo_normal_ros.ros.images import array_to_image, image_to_gray
     from stereo_normal_ros.tools.real_pair import load_motorcycle
@@ -117,13 +131,18 @@ def frame_rate(size_name, repeat):
         for name, settings in _VARIANTS:
             matcher = StereoMatcher(MatcherConfig(
                 max_disparity_px=_max_disparity(width), **settings))
-            times = []
+            times, stages = [], []
             for _ in range(repeat + 1):             # the first frame warms up
                 start = time.perf_counter()
                 gray_left, gray_right = (image_to_gray(msg) for msg in messages)
-                matches = matcher.match(gray_left, gray_right)
+                stage = {'grey_conversion': time.perf_counter() - start}
+                matches = matcher.match(gray_left, gray_right, timings=stage)
                 times.append(time.perf_counter() - start)
+                stages.append(stage)
             ms = 1e3 * float(np.median(times[1:]))
+            breakdown = {name: 1e3 * float(np.median([frame.get(name, 0.0)
+                                                      for frame in stages[1:]]))
+                         for name in STAGES}
             verdict = judge(pair, matches.uv_a, matches.uv_a[:, 0] - matches.uv_b[:, 0],
                             _SIZES[size_name])
             rows.append({'size': f'{width}x{left.shape[0]}', 'variant': name,
@@ -132,7 +151,8 @@ def frame_rate(size_name, repeat):
                          'features': int(matches.counts['features_a']),
                          'matches': len(matches), 'judged': verdict.judged,
                          'correct_percent': verdict.correct_percent,
-                         'median_depth_error_percent': verdict.median_depth_error_percent})
+                         'median_depth_error_percent': verdict.median_depth_error_percent,
+                         'stages_ms': breakdown})
     finally:
         cv2.setNumThreads(threads)
     return rows
@@ -194,7 +214,9 @@ def ratios(result):
              'correct_points_difference': ours[row['size']]['correct_percent']
              - row['correct_percent'],
              'depth_error_ratio': ours[row['size']]['median_depth_error_percent']
-             / row['median_depth_error_percent']}
+             / row['median_depth_error_percent'],
+             'target_ratio': _BM_RATIO_TARGET.get(row['size']) if row['peer'] == 'StereoBM'
+             else None}
             for row in result['peers'] if row['size'] in ours]
 
 
@@ -289,6 +311,11 @@ def _command(args):
     for row in result['frame_rate']:
         print(f'  {row["size"]:<9} {row["variant"]:<27} {row["judged"]:>9} '
               f'{row["correct_percent"]:>9.1f} {row["median_depth_error_percent"]:>11.3f}')
+    print(f'per-stage breakdown, median ms per frame ({", ".join(STAGES)}):')
+    print(f'  {"size":<9} {"variant":<27} ' + ' '.join(f'{k[:9]:>9}' for k in STAGES))
+    for row in result['frame_rate']:
+        print(f'  {row["size"]:<9} {row["variant"]:<27} '
+              + ' '.join(f'{row["stages_ms"][k]:>9.2f}' for k in STAGES))
     print('dense peers as stereo_image_proc runs them (same frames, one core; disparity and '
           'reprojectImageTo3D), correct = within 1 px of the ground truth:')
     print(f'  {"size":<9} {"peer":<11} {"range":>5} {"ms/frame":>9} {"points":>8} '
@@ -302,6 +329,12 @@ def _command(args):
               f'{row["peer_over_matcher"]:.2f}x the time; the matcher\'s correct share '
               f'{row["correct_points_difference"]:+.1f} points, its depth error '
               f'{row["depth_error_ratio"]:.2f}x theirs')
+        if row['target_ratio'] is not None:
+            met = row['peer_over_matcher'] >= row['target_ratio'] \
+                and row['correct_points_difference'] >= -1.0 and row['depth_error_ratio'] <= 1.0
+            print(f'  {row["size"]:<9} target >= {row["target_ratio"]:g}x StereoBM\'s speed, '
+                  f'correct share >= theirs - 1 point, depth error <= theirs: '
+                  f'{"meets" if met else "misses"} it')
     for row in result['frame_rate']:
         if row['size'] == '1280x720' and row['variant'].endswith('(default)'):
             verdict = 'meets' if row['frames_per_s'] >= _FRAME_TARGET_FPS else 'misses'

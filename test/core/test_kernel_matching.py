@@ -5,7 +5,8 @@
 import cv2
 import numpy as np
 import pytest
-from stereo_normal_ros.core.kernels.matching import correlation_scores, pair_hamming_distances
+from stereo_normal_ros.core.kernels.matching import (
+    correlation_scores, pair_hamming_distances, row_search, strongest_per_cell)
 from stereo_normal_ros.core.kernels.runtime import numba
 
 BACKENDS = ['numpy'] + (['numba'] if numba is not None else [])
@@ -57,3 +58,66 @@ def test_numba_and_numpy_correlation_are_identical():
         np.testing.assert_array_equal(
             correlation_scores(a, b, row, column_a, column_b, radius, search, backend='numba'),
             correlation_scores(a, b, row, column_a, column_b, radius, search, backend='numpy'))
+
+
+@pytest.mark.parametrize('backend', BACKENDS)
+def test_row_search_finds_a_known_shift_and_its_second_best(backend):
+    rng = np.random.default_rng(7)
+    a = rng.integers(0, 256, (40, 120), dtype=np.uint8)
+    b = np.roll(a, -9, axis=1)                   # b[v, u] = a[v, u + 9]: disparity 9
+    rows, columns = np.array([20, 12, 30]), np.array([60, 100, 7])
+    best, top, second, low, high = row_search(a, b, rows, columns, columns - 40, columns,
+                                              4, 2, backend=backend)
+    assert best[:2].tolist() == [51, 91] and np.all(top[:2] == pytest.approx(1.0))
+    assert np.all(second[:2] < 0.9)              # random texture: nothing else alike
+    assert low.tolist() == [20, 60, 4] and high.tolist() == [60, 100, 7]
+    # Nothing to search: the clipped range is empty.
+    none = row_search(a, b, rows, columns, columns + 200, columns + 210, 4, 2, backend=backend)
+    assert none[0].tolist() == [-1, -1, -1] and np.all(np.isneginf(none[1]))
+    flat = np.full((40, 120), 9, np.uint8)
+    assert np.all(row_search(a, flat, rows, columns, columns - 40, columns, 4, 2,
+                             backend=backend)[0] == -1)
+
+
+@pytest.mark.skipif(numba is None, reason='numba is not installed')
+def test_numba_and_numpy_row_search_are_identical():
+    from stereo_normal_ros.tools.real_pair import load_motorcycle
+    pair = load_motorcycle()
+    gray = [cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in (pair.left, pair.right)]
+    rng = np.random.default_rng(8)
+    rows = rng.integers(16, 484, 400)
+    columns = rng.integers(16, 725, 400)
+    for radius, step in ((4, 2), (4, 1), (3, 3), (6, 4)):
+        first = columns - rng.integers(0, 120, 400)
+        last = first + rng.integers(-3, 90, 400)
+        numba_result = row_search(*gray, rows, columns, first, last, radius, step,
+                                  backend='numba')
+        numpy_result = row_search(*gray, rows, columns, first, last, radius, step,
+                                  backend='numpy')
+        for got, expected in zip(numba_result, numpy_result):
+            np.testing.assert_array_equal(got, expected)
+
+
+@pytest.mark.parametrize('backend', BACKENDS)
+def test_strongest_per_cell_fills_cells_then_the_strongest(backend):
+    cell = np.array([0, 0, 0, 1, 1, 2])
+    response = np.array([5.0, 9.0, 9.0, 1.0, 3.0, 2.0])
+    # Each cell's best one, strongest first; ties by index.
+    assert strongest_per_cell(cell, response, 3, 1, 3, backend=backend).tolist() == [1, 4, 5]
+    # A budget beyond the cells' share: the strongest of the rest fill it.
+    assert strongest_per_cell(cell, response, 3, 1, 5, backend=backend).tolist() == \
+        [1, 2, 0, 4, 5]
+    # More kept than the budget: the strongest of those kept.
+    assert strongest_per_cell(cell, response, 3, 2, 2, backend=backend).tolist() == [1, 2]
+    assert strongest_per_cell(cell[:0], response[:0], 3, 2, 2, backend=backend).shape == (0,)
+
+
+@pytest.mark.skipif(numba is None, reason='numba is not installed')
+def test_numba_and_numpy_bucketing_are_identical():
+    rng = np.random.default_rng(9)
+    cell = rng.integers(0, 48, 6000)
+    response = rng.integers(10, 60, 6000).astype(np.float64)    # FAST's integer responses tie
+    for per_cell, count in ((42, 2000), (1, 30), (200, 4000), (100, 7000), (5, 100)):
+        np.testing.assert_array_equal(
+            strongest_per_cell(cell, response, 48, per_cell, count, backend='numba'),
+            strongest_per_cell(cell, response, 48, per_cell, count, backend='numpy'))

@@ -54,8 +54,10 @@ def test_the_row_constraint_and_the_disparity_range_hold():
     beyond = narrow.match(left, shifted(left, -7.0))
     assert len(beyond) < 0.05 * beyond.counts['features_a']
     assert np.all(beyond.uv_a[:, 0] - beyond.uv_b[:, 0] <= 5.0 + 0.5)
-    assert len(StereoMatcher(MatcherConfig(max_features=500, max_row_difference_px=3.5,
-                                           subpixel=False)).match(
+    # Descriptor matching takes candidates within max_row_difference_px of the
+    # row (the row search looks along the row itself).
+    assert len(StereoMatcher(MatcherConfig(detector='orb', max_features=500,
+                                           max_row_difference_px=3.5, subpixel=False)).match(
         left, shifted(left, -7.0, 3.0))) > 100
 
 
@@ -124,12 +126,15 @@ def test_cross_check_keeps_mutual_best_only():
 
 
 @pytest.mark.parametrize('settings, message', [
-    ({'detector': 'surf'}, 'detector must be one of orb, sift, akaze'),
+    ({'detector': 'surf'}, 'detector must be one of row_search, orb, sift, akaze'),
     ({'max_features': 0}, r'max_features must be an integer in \[1, 1000000\], got 0'),
     ({'ratio': 1.5}, 'ratio must be a number in'),
     ({'max_features': 2.5}, 'max_features must be an integer'),
     ({'min_disparity_px': 10.0, 'max_disparity_px': 5.0}, 'must be less than'),
     ({'subpixel': 'yes'}, 'subpixel must be true or false'),
+    ({'uniqueness_ratio': 0.0}, 'uniqueness_ratio must be a number in'),
+    ({'search_step_px': 5}, r'search_step_px \(5\) must not exceed patch_radius_px \(4\)'),
+    ({'corner_threshold': 255}, r'corner_threshold must be an integer in \[1, 254\]'),
     ({'max_row_difference_px': float('nan')}, 'max_row_difference_px must be a number'),
 ])
 def test_bad_settings_are_refused(settings, message):
@@ -180,6 +185,21 @@ def test_the_real_pair_is_matched_as_well_as_stereo_image_proc(size):
     bm = dense_matcher('StereoBM', disparity_range(float(np.nanmax(pair.disparity_px)) * scale))
     dense = dense_result(*run_dense(bm, *gray, q))
     theirs = judge(pair, dense.uv, dense.disparity_px, size)
-    assert ours.judged > 800
+    assert ours.judged > 800 and 1000 <= len(matches) <= 2000
     assert ours.correct_percent >= theirs.correct_percent - 1.0
     assert ours.median_depth_error_percent <= theirs.median_depth_error_percent
+
+
+def test_the_row_search_reports_its_stages_and_keeps_orb_selectable():
+    left = texture()
+    right = shifted(left, -7.0)
+    timings = {}
+    matches = StereoMatcher(MatcherConfig(max_features=500)).match(left, right, timings=timings)
+    assert set(timings) == {'detection', 'bucketing', 'descriptors', 'candidates', 'distances',
+                            'ratio_cross_check', 'refinement'}
+    assert all(value >= 0.0 for value in timings.values())
+    assert np.all(matches.index_b == -1) and np.all(matches.ratio < 0.5)
+    assert np.all(matches.distance >= 0.0) and matches.counts['features_b'] == 0
+    orb = StereoMatcher(MatcherConfig(detector='orb', max_features=500)).match(left, right)
+    assert len(orb) > 200 and np.all(orb.index_b >= 0)
+    np.testing.assert_allclose(np.median(orb.uv_a[:, 0] - orb.uv_b[:, 0]), 7.0, atol=0.05)

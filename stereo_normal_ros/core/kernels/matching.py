@@ -255,6 +255,7 @@ def _row_search_loop(gray_t, gray_s, rows, columns, low, high, radius, step, scr
     taps = radius // step
     size = 2 * taps + 1
     n = float(size * size)
+    reach = taps * step                          # the outermost samples' offset
     for k in range(rows.shape[0]):
         best[k] = -1
         best_score[k] = -np.inf
@@ -262,7 +263,7 @@ def _row_search_loop(gray_t, gray_s, rows, columns, low, high, radius, step, scr
         count = high[k] - low[k] + 1
         if count <= 0:
             continue
-        span = count + 2 * radius
+        span = count + 2 * reach
         line = scratch[0, :span]
         acc = scratch[1, :count]
         sw = scratch[2, :count]
@@ -270,9 +271,9 @@ def _row_search_loop(gray_t, gray_s, rows, columns, low, high, radius, step, scr
         acc[:] = 0
         sw[:] = 0
         sww[:] = 0
-        r0 = rows[k] - radius
-        c0 = columns[k] - radius
-        x0 = low[k] - radius
+        r0 = rows[k] - reach
+        c0 = columns[k] - reach
+        x0 = low[k] - reach
         sp = 0
         spp = 0
         for i in range(size):

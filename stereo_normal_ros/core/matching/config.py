@@ -50,7 +50,9 @@ class MatcherConfig:
     orb_scale_factor : float
         ORB pyramid decimation ratio (> 1).
     fast_threshold : int
-        FAST threshold of ORB and the row search, intensity levels (1..254).
+        ORB's FAST threshold, intensity levels (1..254).
+    corner_threshold : int
+        FAST threshold of the row search's corners, intensity levels (1..254).
     max_row_difference_px : float
         Largest distance across the base (rows, for a horizontal pair)
         between the two points of a candidate pair, px (>= 0); the row
@@ -90,6 +92,7 @@ class MatcherConfig:
     orb_levels: int = 1
     orb_scale_factor: float = 1.2
     fast_threshold: int = 12
+    corner_threshold: int = 20
     max_row_difference_px: float = 1.0
     min_disparity_px: float = 0.0
     max_disparity_px: float = 256.0
@@ -112,6 +115,7 @@ class MatcherConfig:
         _integer(self, 'grid_rows', 1, 1000)
         _integer(self, 'orb_levels', 1, 16)
         _integer(self, 'fast_threshold', 1, 254)
+        _integer(self, 'corner_threshold', 1, 254)
         _integer(self, 'patch_radius_px', 1, 15)
         _integer(self, 'search_radius_px', 1, 16)
         _number(self, 'candidate_factor', 1.0, 100.0)

@@ -45,7 +45,7 @@ class StereoMatcher:
         if config.detector == 'row_search':
             self._detector = None
             self._fast = cv2.FastFeatureDetector_create(
-                threshold=config.fast_threshold, nonmaxSuppression=True)
+                threshold=config.corner_threshold, nonmaxSuppression=True)
         elif config.detector == 'orb':
             self._detector = cv2.ORB_create(
                 nfeatures=candidates, scaleFactor=config.orb_scale_factor,

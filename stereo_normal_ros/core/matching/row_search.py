@@ -102,7 +102,7 @@ def detect_corners(gray: np.ndarray, config: MatcherConfig, fast: object,
     config : MatcherConfig
         ``max_features``, the grid, the patch radius (the margin).
     fast : cv2.FastFeatureDetector
-        The detector (``fast_threshold``, non-maximum suppression).
+        The detector (``corner_threshold``, non-maximum suppression).
     timings : dict, optional
         Seconds added per stage: ``detection``, ``bucketing``, ``descriptors``.
 
