@@ -45,7 +45,7 @@ _SETTINGS = {
     'orb_levels': ('ORB pyramid levels (1: one scale, FAST then rotated BRIEF)', (1, 16)),
     'orb_scale_factor': ('ORB pyramid decimation ratio', (1.0 + 1e-6, 4.0)),
     'fast_threshold': ('FAST threshold of ORB, intensity levels', (1, 254)),
-    'corner_threshold': ('FAST threshold of the row search\'s corners, intensity levels',
+    'corner_threshold': ("FAST threshold of the row search's corners, intensity levels",
                          (1, 254)),
     'max_row_difference_px': ('largest distance across the base (rows) of a candidate pair, '
                               'px', (0.0, 1e4)),
