@@ -13,6 +13,7 @@ import types
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from stereo_normal_ros.core.matching.config import MatcherConfig
 from stereo_normal_ros.core.matching.descriptors import (
@@ -121,7 +122,7 @@ class StereoMatcher:
 
     def match(self, gray_a: np.ndarray, gray_b: np.ndarray, *,
               features_a: Features | None = None, features_b: Features | None = None,
-              direction: tuple = (1.0, 0.0), offset: tuple = (0.0, 0.0),
+              direction: npt.ArrayLike = (1.0, 0.0), offset: npt.ArrayLike = (0.0, 0.0),
               refine: bool | None = None, timings: dict | None = None) -> PairMatches:
         """
         Match two rectified images; refine horizontal pairs to subpixel.
@@ -159,10 +160,10 @@ class StereoMatcher:
                              f'and {gray_b.shape[1]}x{gray_b.shape[0]}')
         features_a = self.detect(gray_a, timings=timings) if features_a is None else features_a
         horizontal = np.allclose(direction, (1.0, 0.0), atol=1e-9)
-        offset = np.asarray(offset, dtype=np.float64).reshape(2)
-        if self.config.detector == 'row_search' and horizontal and offset[1] == 0.0:
+        offset_px = np.asarray(offset, dtype=np.float64).reshape(2)
+        if self.config.detector == 'row_search' and horizontal and offset_px[1] == 0.0:
             matches = match_along_rows(gray_a, gray_b, features_a, self.config,
-                                       float(offset[0]), timings)
+                                       float(offset_px[0]), timings)
         else:
             features_b = self.detect(gray_b, timings=timings) if features_b is None \
                 else features_b
@@ -176,7 +177,7 @@ class StereoMatcher:
             return matches
         if not horizontal:
             raise ValueError(f'subpixel refinement needs a horizontal pair (direction (1, 0)), '
-                             f'got {tuple(direction)}')
+                             f'got {tuple(np.ravel(direction))}')
         clock = time.perf_counter()
         uv_a, uv_b, correlation, kept, reasons = refine_along_rows(
             gray_a, gray_b, matches.uv_a, matches.uv_b, self.config)

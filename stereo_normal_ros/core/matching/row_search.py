@@ -27,6 +27,7 @@ numpy and OpenCV's FAST; no ROS.
 
 import time
 import types
+from typing import Any
 
 import cv2
 import numpy as np
@@ -90,7 +91,7 @@ def census_descriptors(gray: np.ndarray, columns: np.ndarray, rows: np.ndarray) 
     return np.packbits(bits, axis=1)
 
 
-def detect_corners(gray: np.ndarray, config: MatcherConfig, fast: object,
+def detect_corners(gray: np.ndarray, config: MatcherConfig, fast: Any,
                    timings: dict | None = None) -> Features:
     """
     Detect FAST corners, keep the strongest per grid cell, describe them by census.
