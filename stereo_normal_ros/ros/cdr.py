@@ -1,7 +1,7 @@
 # SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
 # SPDX-License-Identifier: Apache-2.0
 """
-sensor_msgs/PointCloud2 in its serialized (CDR) form, without Python message objects.
+sensor_msgs PointCloud2, Image and CompressedImage in serialized (CDR) form, without messages.
 
 The node's hot path receives keypoint clouds and publishes point clouds of
 thousands of points many times a second. Through rclpy's typed messages each
@@ -20,6 +20,11 @@ for PointCloud2 directly:
   is never weaker than a typed subscription's.
 - :class:`CloudRecordWriter` keeps one serialized output message whose data
   the caller fills in place, and returns it as bytes to publish.
+- :class:`ImageReader` does for the matcher's images what :class:`CloudReader`
+  does for clouds: an :class:`ImageView` (sensor_msgs/Image) or a
+  :class:`CompressedImageView` (sensor_msgs/CompressedImage) whose ``data``
+  is a zero-copy view of the received bytes, and rclpy's deserialiser for
+  anything it does not accept.
 
 The wire format is OMG CDR (XCDR version 1) as Fast DDS and every ROS 2
 middleware writes it for ROS messages: a 4-byte encapsulation header (0x0001
@@ -34,7 +39,8 @@ import struct
 
 import numpy as np
 
-__all__ = ['CloudReader', 'CloudRecordWriter', 'CloudView', 'read_cloud', 'Stamp']
+__all__ = ['CloudReader', 'CloudRecordWriter', 'CloudView', 'CompressedImageView',
+           'ImageReader', 'ImageView', 'read_cloud', 'Stamp']
 
 _ENCAPSULATION = 4
 _CDR_LE = b'\x00\x01'
@@ -230,6 +236,129 @@ def read_cloud(serialized):
 
     """
     return CloudReader().read(serialized)
+
+
+class ImageView:
+    """
+    A received sensor_msgs/Image read from its serialized bytes.
+
+    Has the attributes of ``sensor_msgs.msg.Image`` (``header.stamp.sec`` and
+    ``nanosec``, ``header.frame_id``, ``height``, ``width``, ``encoding``,
+    ``is_bigendian``, ``step``, ``data``); treat them as read-only. ``data``
+    is a read-only memoryview of the received buffer.
+    """
+
+    __slots__ = ('header', 'height', 'width', 'encoding', 'is_bigendian', 'step', 'data')
+
+    def __init__(self, header: Header, height: int, width: int, encoding: str,
+                 is_bigendian: bool, step: int, data: memoryview) -> None:
+        self.header = header
+        self.height = height
+        self.width = width
+        self.encoding = encoding
+        self.is_bigendian = is_bigendian
+        self.step = step
+        self.data = data
+
+
+class CompressedImageView:
+    """
+    A received sensor_msgs/CompressedImage read from its serialized bytes.
+
+    Attributes ``header``, ``format`` and ``data`` (a read-only memoryview of
+    the received buffer), as in ``sensor_msgs.msg.CompressedImage``.
+    """
+
+    __slots__ = ('header', 'format', 'data')
+
+    def __init__(self, header: Header, format: str, data: memoryview) -> None:  # noqa: A002
+        self.header = header
+        self.format = format
+        self.data = data
+
+
+def _data_end(reader, formats):
+    """Read a sequence<uint8>'s length; return (start, stop) of its bytes, checked."""
+    reader.align(4)
+    (size,) = reader.unpack(formats.uint32)
+    start = reader.position
+    stop = start + size
+    # Only zero bytes (alignment a writer may add) can follow the last member.
+    if stop > reader.end or reader.end - stop > 7 or any(reader.buffer[stop:]):
+        raise IndexError('not the end of the message')
+    return start, stop
+
+
+class ImageReader:
+    """
+    Reads serialized sensor_msgs/Image and CompressedImage (a ``raw=True`` subscription's).
+
+    :meth:`image` returns an :class:`ImageView`, :meth:`compressed` a
+    :class:`CompressedImageView`, for a well-formed little-endian CDR
+    payload; anything else goes through rclpy's own deserialiser (and then
+    the typed message comes back), so the result is never weaker than a
+    typed subscription's.
+    """
+
+    def image(self, serialized: bytes) -> object:
+        """Return the Image of `serialized` (ValueError if nothing can read it)."""
+        view = self._parse_image(serialized)
+        return view if view is not None else _deserialize(serialized, 'Image')
+
+    def compressed(self, serialized: bytes) -> object:
+        """Return the CompressedImage of `serialized` (ValueError if nothing can read it)."""
+        view = self._parse_compressed(serialized)
+        return view if view is not None else _deserialize(serialized, 'CompressedImage')
+
+    @staticmethod
+    def _parse_image(buffer):
+        if bytes(buffer[0:2]) != _CDR_LE:
+            return None
+        formats = _Formats
+        reader = _Reader(buffer)
+        try:
+            sec, nanosec = reader.unpack(formats.stamp)
+            frame_id = reader.string(formats.uint32)
+            reader.align(4)
+            height, width = reader.unpack(formats.sizes)
+            encoding = reader.string(formats.uint32)
+            is_bigendian = buffer[reader.position]
+            if is_bigendian > 1:
+                return None
+            reader.position += 1
+            reader.align(4)
+            (step,) = reader.unpack(formats.uint32)
+            start, stop = _data_end(reader, formats)
+        except (IndexError, struct.error, UnicodeDecodeError):
+            return None
+        return ImageView(Header(Stamp(sec, nanosec), frame_id), height, width, encoding,
+                         bool(is_bigendian), step, memoryview(buffer)[start:stop])
+
+    @staticmethod
+    def _parse_compressed(buffer):
+        if bytes(buffer[0:2]) != _CDR_LE:
+            return None
+        formats = _Formats
+        reader = _Reader(buffer)
+        try:
+            sec, nanosec = reader.unpack(formats.stamp)
+            frame_id = reader.string(formats.uint32)
+            format_ = reader.string(formats.uint32)
+            start, stop = _data_end(reader, formats)
+        except (IndexError, struct.error, UnicodeDecodeError):
+            return None
+        return CompressedImageView(Header(Stamp(sec, nanosec), frame_id), format_,
+                                   memoryview(buffer)[start:stop])
+
+
+def _deserialize(serialized, type_name):
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs import msg
+    try:
+        return deserialize_message(serialized, getattr(msg, type_name))
+    except Exception as exc:    # noqa: B902 - rclpy raises RuntimeError or its own types
+        raise ValueError(f'the {type_name} bytes cannot be deserialised '
+                         f'({len(serialized)} bytes): {exc}') from None
 
 
 def _string(text):

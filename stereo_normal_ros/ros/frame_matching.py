@@ -3,9 +3,18 @@
 """
 The matcher node's work: synchronised images in, keypoint pairs and tracks out.
 
-No rclpy here. A :class:`FrameMatcher` pairs the cameras' images by exact
-stamp (:class:`stereo_normal_ros.ros.synchronizer.ExactTimeSynchronizer`),
-detects features in every image at once (OpenCV releases the GIL), matches
+No rclpy here. A :class:`FrameMatcher` reads the cameras' images from their
+serialized bytes (:class:`stereo_normal_ros.ros.cdr.ImageReader`: raw or
+compressed), pairs them by exact stamp
+(:class:`stereo_normal_ros.ros.synchronizer.ExactTimeSynchronizer`) or
+nearest stamp within ``sync_tolerance_s``
+(:class:`~stereo_normal_ros.ros.synchronizer.ApproximateTimeSynchronizer`),
+and hands the newest complete set to a worker thread
+(:class:`stereo_normal_ros.ros.frame_worker.NewestWorker`: a set waiting
+while another is matched is replaced by a newer one, counted as
+``frames_skipped``). The worker decodes (:mod:`.compressed`), rectifies
+(:mod:`.rectification`) and detects features in every image at once
+(OpenCV releases the GIL), matches
 the triangulating pair along its epipolar lines
 (:mod:`stereo_normal_ros.core.matching`) and, with three or more cameras,
 the pair's first camera against each other one; it hands the clouds to the
@@ -23,17 +32,28 @@ from std_msgs.msg import Header
 
 from stereo_normal_ros.core.matching import match_features, MatcherConfig, StereoMatcher
 from stereo_normal_ros.ros.camera_model import camera_model_from_info
+from stereo_normal_ros.ros.cdr import ImageReader
+from stereo_normal_ros.ros.compressed import compressed_to_gray, CompressedImageError
+from stereo_normal_ros.ros.frame_worker import NewestWorker
 from stereo_normal_ros.ros.images import image_to_gray, ImageFormatError
-from stereo_normal_ros.ros.matcher_config import MATCHER_SETTINGS, MatcherNodeConfig
+from stereo_normal_ros.ros.matcher_config import image_topic, MATCHER_SETTINGS, MatcherNodeConfig
 from stereo_normal_ros.ros.pointcloud import KEYPOINT_PAIR_FIELDS, make_point_cloud
+from stereo_normal_ros.ros.rectification import Rectifier
 from stereo_normal_ros.ros.reporting import DiagnosticReport, OK, Reporter, WARN
-from stereo_normal_ros.ros.synchronizer import ExactTimeSynchronizer
+from stereo_normal_ros.ros.stream_stats import StreamStats
+from stereo_normal_ros.ros.synchronizer import ApproximateTimeSynchronizer, ExactTimeSynchronizer
 
-__all__ = ['FrameMatcher', 'PAIR_FIELDS', 'track_settings']
+__all__ = ['CameraInfoSizeError', 'FrameMatcher', 'PAIR_FIELDS', 'track_settings']
 
 #: Fields of ``keypoint_pairs``: the triangulation node's four, then the
 #: match's descriptor distance and Lowe ratio.
 PAIR_FIELDS = KEYPOINT_PAIR_FIELDS + ('score', 'ratio')
+
+
+class CameraInfoSizeError(ValueError):
+    """A raw image whose size is not its camera info's (reason ``mismatched_size``)."""
+
+    reason = 'mismatched_size'
 
 
 def track_settings(config: MatcherNodeConfig) -> tuple:
@@ -68,17 +88,28 @@ class FrameMatcher:
         Takes the ``keypoint_pairs`` PointCloud2.
     publish_tracks : callable or None
         Takes the ``keypoint_tracks`` PointCloud2; None: no tracks (two cameras).
+    clock_ns : callable
+        The node's time now, ns (the ages of published frames).
 
     Attributes
     ----------
     principal_points : dict
         ``{camera: (cx, cy) or None}`` from camera info.
+    rectifiers : dict
+        ``{camera: Rectifier}`` (with ``rectify``; empty otherwise).
+    sync : ExactTimeSynchronizer or ApproximateTimeSynchronizer
+        The pairing (its ``counts``, ``pending``).
+    stream : StreamStats
+        Rates, ages, stamp differences of the period; ``last_stamps`` per camera.
+    worker : NewestWorker
+        Runs the matching of the newest frame set.
 
     """
 
     def __init__(self, camera_names: tuple, config: MatcherNodeConfig, sync_queue_size: int,
                  reporter: Reporter, publish_pairs: Callable[[object], None],
-                 publish_tracks: Callable[[object], None] | None) -> None:
+                 publish_tracks: Callable[[object], None] | None,
+                 clock_ns: Callable[[], int] = time.time_ns) -> None:
         self._names = tuple(camera_names)
         self._reporter = reporter
         self._counts = reporter.counts
@@ -86,12 +117,28 @@ class FrameMatcher:
         self._publish_tracks = publish_tracks
         self._last = {}
         self.principal_points = dict.fromkeys(self._names)
-        self._sync = ExactTimeSynchronizer(self._names, sync_queue_size)
+        self.rectifiers = {camera: Rectifier() for camera in self._names} \
+            if config.rectify else {}
+        self._reader = ImageReader()
+        self._compressed = config.image_transport == 'compressed'
+        self._topics = {camera: image_topic(camera, config) +
+                        ('/compressed' if self._compressed else '') for camera in self._names}
+        tolerance_ns = int(round(config.sync_tolerance_s * 1e9))
+        if tolerance_ns > 0:
+            self.sync = ApproximateTimeSynchronizer(
+                self._names, config.triangulation_pair[0], tolerance_ns, sync_queue_size)
+        else:
+            self.sync = ExactTimeSynchronizer(self._names, sync_queue_size)
+        self._approximate = tolerance_ns > 0
+        self.stream = StreamStats(self._names, clock_ns)
         # OpenCV releases the GIL: the cameras' features are detected in parallel.
         self._pool = ThreadPoolExecutor(
             max_workers=max(1, min(len(self._names), os.cpu_count() or 1)),
             thread_name_prefix='detect')
         self.set_config(config)
+        self.worker = NewestWorker(
+            lambda frames: reporter.guarded(self._on_frame_set, frames), self._on_skip,
+            name='match')
 
     def set_config(self, config: MatcherNodeConfig) -> None:
         """Take a new config: one matcher (its own OpenCV detector) per camera."""
@@ -100,15 +147,18 @@ class FrameMatcher:
         self._track_settings = track_settings(config)
 
     def shut_down(self) -> None:
-        """Wait for the detection threads and stop them."""
+        """Finish the frame being matched, then stop the matching and detection threads."""
+        self.worker.close()
         self._pool.shutdown(wait=True)
 
     # -- inputs -----------------------------------------------------------
 
     def on_camera_info(self, msg: object, camera: str) -> None:
-        """Take a camera's principal point from its camera info."""
+        """Take a camera's principal point (and, with ``rectify``, its maps) from its info."""
         try:
             model = camera_model_from_info(msg)
+            if self.rectifiers:
+                self.rectifiers[camera].update(msg)
         except ValueError as exc:
             self._counts['dropped.bad_camera_info'] += 1
             self._reporter.warn_throttled(f'bad_camera_info.{camera}',
@@ -117,23 +167,68 @@ class FrameMatcher:
         self.principal_points[camera] = model.principal_point_px
 
     def on_image(self, msg: object, camera: str) -> None:
-        """Take a camera's image; match once every camera has one of its stamp."""
+        """
+        Take a camera's image; hand a complete set to the matching worker.
+
+        ``msg``: the serialized bytes of a ``raw=True`` subscription (Image, or
+        CompressedImage with ``image_transport: compressed``), or a message.
+        """
         self._counts['images_received'] += 1
-        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        frames = self._sync.add(camera, stamp, msg)
-        if frames is not None:
-            self._on_frame_set(frames)
+        if isinstance(msg, (bytes, bytearray, memoryview)):
+            try:
+                msg = self._reader.compressed(msg) if self._compressed else \
+                    self._reader.image(msg)
+            except ValueError as exc:
+                self._reporter.drop('bad_message', f'{self._topics[camera]}: {exc}')
+                return
+        sec, nanosec = msg.header.stamp.sec, msg.header.stamp.nanosec
+        stamp_ns = sec * 1_000_000_000 + nanosec
+        self.stream.arrived(camera, stamp_ns)
+        if self._approximate:
+            sets = self.sync.add(camera, stamp_ns, msg)
+        else:
+            frames = self.sync.add(camera, (sec, nanosec), msg)
+            sets = [] if frames is None else [(frames, 0)]
+        for frames, difference_ns in sets:
+            self._counts['frame_sets'] += 1
+            self.stream.paired(difference_ns)
+            waiting = [c for c, r in self.rectifiers.items() if r.maps is None]
+            if waiting:
+                self._reporter.drop('no_camera_info', f'waiting for camera info of '
+                                                      f'{", ".join(waiting)} to rectify')
+                continue
+            self.worker.submit(frames)
+
+    def _on_skip(self) -> None:
+        self._counts['frames_skipped'] += 1
+
+    def _to_gray(self, camera: str, msg: object, mono16_bit_depth: int) -> object:
+        """Return the camera's grey (rectified) image, or the error that prevents it."""
+        try:
+            if self._compressed:
+                gray = compressed_to_gray(msg, mono16_bit_depth)
+            else:
+                gray = image_to_gray(msg, mono16_bit_depth)
+        except (ImageFormatError, CompressedImageError) as exc:
+            return exc
+        if self.rectifiers:
+            maps = self.rectifiers[camera].maps
+            if gray.shape != (maps.height, maps.width):
+                return CameraInfoSizeError(
+                    f'image {gray.shape[1]}x{gray.shape[0]} but camera info '
+                    f'{maps.width}x{maps.height}')
+            gray = maps.remap(gray)
+        return gray
 
     def _on_frame_set(self, frames: Mapping[str, object]) -> None:
         started = time.perf_counter()
-        self._counts['frame_sets'] += 1
         config = self.config
-        gray = {}
-        for camera in self._names:
-            try:
-                gray[camera] = image_to_gray(frames[camera], config.mono16_bit_depth)
-            except ImageFormatError as exc:
-                self._reporter.drop(exc.reason, f'{camera}/image_rect: {exc}')
+        depth = config.mono16_bit_depth
+        gray = dict(zip(self._names, self._pool.map(
+            lambda camera: self._to_gray(camera, frames[camera], depth), self._names)))
+        for camera, image in gray.items():
+            if isinstance(image, Exception):
+                self._reporter.drop(image.reason, f'{self._topics[camera]}: {image}')
                 return
         sizes = {camera: image.shape for camera, image in gray.items()}
         if len(set(sizes.values())) > 1:
@@ -149,17 +244,23 @@ class FrameMatcher:
             gray[left], gray[right], features_a=features[left], features_b=features[right],
             direction=config.pair_direction)
         left_msg = frames[left]
-        header = Header(stamp=left_msg.header.stamp, frame_id=left_msg.header.frame_id)
+        header = Header(frame_id=left_msg.header.frame_id)
+        header.stamp.sec = left_msg.header.stamp.sec
+        header.stamp.nanosec = left_msg.header.stamp.nanosec
         columns = np.empty((len(matches), len(PAIR_FIELDS)), dtype=np.float32)
         columns[:, 0:2] = matches.uv_a
         columns[:, 2:4] = matches.uv_b
         columns[:, 4] = matches.distance
         columns[:, 5] = matches.ratio
-        self._publish_pairs(make_point_cloud(header, columns, PAIR_FIELDS))
+        cloud = make_point_cloud(header, columns, PAIR_FIELDS)
         self._counts['frames_published'] += 1
         self._counts['pairs_published'] += len(matches)
         if len(matches) == 0:
             self._counts['frames_without_matches'] += 1
+        self._publish_pairs(cloud)
+        stamp = header.stamp
+        self.stream.published(stamp.sec * 1_000_000_000 + stamp.nanosec)
+        if len(matches) == 0:
             self._reporter.warn_throttled(
                 'no_matches',
                 f'no matches in a frame: {len(features[left])} features in {left}, '
@@ -209,8 +310,8 @@ class FrameMatcher:
     def counts(self) -> dict:
         """Return a copy of the frame and drop counters, the synchroniser's included."""
         counts = dict(self._counts)
-        counts.update({f'sync.{k}': v for k, v in self._sync.counts.items()})
-        counts['frames_without_partner'] = self._sync.unmatched()
+        counts.update({f'sync.{k}': v for k, v in self.sync.counts.items()})
+        counts['frames_without_partner'] = self.sync.unmatched()
         return counts
 
     def report(self) -> DiagnosticReport:
@@ -229,4 +330,5 @@ class FrameMatcher:
         }
         values.update(sorted((k, v) for k, v in counts.items() if k not in values))
         values.update((f'last_frame.{k}', v) for k, v in self._last.items())
+        values.update(self.stream.take())
         return DiagnosticReport(OK if not dropped else WARN, message, values)

@@ -22,10 +22,13 @@ from stereo_normal_ros.core.matching import DETECTORS, MatcherConfig
 from stereo_normal_ros.ros.parameter_spec import check_ranges, ParameterSpec
 from stereo_normal_ros.ros.rig_config import rig_cameras, RIG_PARAMETERS
 
-__all__ = ['MATCHER_SETTINGS', 'MatcherNodeConfig', 'NODE_NAME', 'PARAMETERS', 'PairLine',
-           'matcher_config_from_parameters']
+__all__ = ['IMAGE_TRANSPORTS', 'MATCHER_SETTINGS', 'MatcherNodeConfig', 'NODE_NAME',
+           'PARAMETERS', 'PairLine', 'image_topic', 'matcher_config_from_parameters']
 
 NODE_NAME = 'stereo_keypoint_matcher'
+
+#: The image transports the matcher subscribes (image_transport's names).
+IMAGE_TRANSPORTS = ('raw', 'compressed')
 
 #: Names of the matcher settings (the MatcherConfig fields), in order.
 MATCHER_SETTINGS = tuple(f.name for f in fields(MatcherConfig))
@@ -73,6 +76,18 @@ PARAMETERS = (
     _RIG['normal_tolerance'],
     ParameterSpec('mono16_bit_depth', 'integer', 16,
                   'significant bits of mono16 images (scaled to 8 bits for detection)', 9, 16),
+    ParameterSpec('image_transport', 'string', 'raw',
+                  'raw: sensor_msgs/Image on <camera>/<image>; compressed: '
+                  'sensor_msgs/CompressedImage (JPEG or PNG) on <camera>/<image>/compressed',
+                  read_only=True),
+    ParameterSpec('rectify', 'bool', False,
+                  'false: subscribe <camera>/image_rect; true: subscribe <camera>/image_raw '
+                  'and rectify it with the camera info (K, D, R, P; plumb_bob, '
+                  'rational_polynomial, equidistant)', read_only=True),
+    ParameterSpec('sync_tolerance_s', 'double', 0.0,
+                  '0: pair identical stamps; > 0: pair the first camera of triangulation_pair '
+                  'with the nearest frames of the others within this many seconds',
+                  0.0, 10.0, read_only=True),
     ParameterSpec('sync_queue_size', 'integer', 10,
                   'incomplete stamps kept while waiting for every camera', 1, 1000,
                   read_only=True),
@@ -132,6 +147,12 @@ class MatcherNodeConfig:
         the pair's first camera (the tracks' reference).
     mono16_bit_depth : int
         Significant bits of mono16 images.
+    image_transport : str
+        One of `IMAGE_TRANSPORTS`.
+    rectify : bool
+        Whether raw images are rectified with the camera info.
+    sync_tolerance_s : float
+        0: exact stamps; above: approximate pairing within it.
 
     """
 
@@ -141,6 +162,9 @@ class MatcherNodeConfig:
     pair_direction: np.ndarray
     track_lines: tuple
     mono16_bit_depth: int
+    image_transport: str = 'raw'
+    rectify: bool = False
+    sync_tolerance_s: float = 0.0
 
 
 def matcher_config_from_parameters(values: Mapping[str, object]) -> MatcherNodeConfig:
@@ -193,7 +217,18 @@ def matcher_config_from_parameters(values: Mapping[str, object]) -> MatcherNodeC
             settings[name] = values[name]
     matcher = MatcherConfig.from_mapping(settings)
     depth = values.get('mono16_bit_depth', 16)
+    transport = values.get('image_transport') or 'raw'
+    if transport not in IMAGE_TRANSPORTS:
+        raise ValueError(f'image_transport must be one of {", ".join(IMAGE_TRANSPORTS)}, '
+                         f'got {transport!r}')
     return MatcherNodeConfig(
         camera_names=names, triangulation_pair=pair, matcher=matcher,
         pair_direction=pair_direction, track_lines=tuple(tracks),
-        mono16_bit_depth=int(depth))
+        mono16_bit_depth=int(depth), image_transport=transport,
+        rectify=bool(values.get('rectify') or False),
+        sync_tolerance_s=float(values.get('sync_tolerance_s') or 0.0))
+
+
+def image_topic(camera: str, config: MatcherNodeConfig) -> str:
+    """Return the relative image topic of ``camera`` before ``/compressed`` (rect or raw)."""
+    return f'{camera}/image_raw' if config.rectify else f'{camera}/image_rect'

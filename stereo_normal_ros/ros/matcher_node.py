@@ -1,12 +1,16 @@
 # SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
 # SPDX-License-Identifier: Apache-2.0
 """
-The matcher node: rectified images in, matched keypoint pairs out.
+The matcher node: camera images in, matched keypoint pairs out.
 
 Node ``stereo_keypoint_matcher``. Subscribes ``<camera>/image_rect``
 (sensor_msgs/Image; reliable by default, changeable with the standard QoS
-overrides) and ``<camera>/camera_info`` (sensor-data QoS) for every camera of
-the rig; pairs frames by exact stamp; detects and matches features with
+overrides), or ``<camera>/image_raw`` with ``rectify``, with
+``/compressed`` appended (sensor_msgs/CompressedImage) with
+``image_transport: compressed``, as serialized bytes, and
+``<camera>/camera_info`` (sensor-data QoS) for every camera of the rig;
+pairs frames by exact stamp or within ``sync_tolerance_s``; detects and
+matches features with
 :mod:`stereo_normal_ros.core.matching`; publishes ``keypoint_pairs`` (what the
 triangulation node reads, plus ``score`` and ``ratio``), with three or more
 cameras ``keypoint_tracks``, and ``/diagnostics``. A bad image is dropped,
@@ -24,11 +28,11 @@ from typing import Sequence
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 
 from stereo_normal_ros.ros.frame_matching import FrameMatcher, PAIR_FIELDS
 from stereo_normal_ros.ros.matcher_config import (
-    matcher_config_from_parameters, MatcherNodeConfig, NODE_NAME, PARAMETERS)
+    image_topic, matcher_config_from_parameters, MatcherNodeConfig, NODE_NAME, PARAMETERS)
 from stereo_normal_ros.ros.node_base import NodeShell
 from stereo_normal_ros.ros.runtime import run_node
 
@@ -50,21 +54,28 @@ class MatcherNode(NodeShell):
         self.matching = FrameMatcher(
             self.camera_names, config, int(self.value('sync_queue_size')), self.reporter,
             self._pairs_pub.publish,
-            self._tracks_pub.publish if self._tracks_pub is not None else None)
+            self._tracks_pub.publish if self._tracks_pub is not None else None,
+            clock_ns=lambda: self.get_clock().now().nanoseconds)
         # Images: reliable (large messages over a best-effort transport get
         # lost); `qos_overrides.<topic>.subscription.*` parameters change it.
         image_depth = int(self.value('image_qos_depth'))
         overrides = QoSOverridingOptions.with_default_policies()
         quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
         guarded = self.reporter.guarded
+        compressed = config.image_transport == 'compressed'
         for camera in self.camera_names:
+            # image_transport's naming: the remapped base topic, then /compressed.
+            topic = image_topic(camera, config)
+            if compressed:
+                topic = self.resolve_topic_name(topic) + '/compressed'
             # A profile of its own each: rclpy applies the overrides to the
             # profile object it is given, which would leak into the next topic.
+            # Serialized bytes: the pixels are read in place (ros/cdr.py).
             self.create_subscription(
-                Image, f'{camera}/image_rect',
+                CompressedImage if compressed else Image, topic,
                 lambda msg, camera=camera: guarded(self.matching.on_image, msg, camera),
                 QoSProfile(depth=image_depth, reliability=ReliabilityPolicy.RELIABLE),
-                qos_overriding_options=overrides)
+                qos_overriding_options=overrides, raw=True)
             self.create_subscription(
                 CameraInfo, f'{camera}/camera_info',
                 lambda msg, camera=camera: guarded(self.matching.on_camera_info, msg, camera),

@@ -1,7 +1,7 @@
 # SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
 # SPDX-License-Identifier: Apache-2.0
 """
-Exact-time synchronisation of the frames of several cameras.
+Exact-time and approximate-time synchronisation of the frames of several cameras.
 
 A hardware-synchronised stereo driver stamps the images of one exposure
 identically. `ExactTimeSynchronizer` collects frames by stamp and hands out
@@ -21,11 +21,16 @@ What it does with frames that never complete a set:
   the synchroniser starts afresh (counted as ``time_jumps``).
 
 Each given-up frame is counted, per camera, as a frame without its partner.
+
+Cameras without a common trigger stamp one exposure 1-20 ms apart:
+`ApproximateTimeSynchronizer` pairs each frame of a reference camera with
+the other cameras' frames nearest in time, within a tolerance, one to one
+and in order (message_filters' ApproximateTime policy is its model).
 """
 
 import collections
 
-__all__ = ['ExactTimeSynchronizer']
+__all__ = ['ApproximateTimeSynchronizer', 'ExactTimeSynchronizer']
 
 
 class ExactTimeSynchronizer:
@@ -143,3 +148,194 @@ class ExactTimeSynchronizer:
     def _give_up(self, stamp):
         for name in self._pending.pop(stamp):
             self.counts[f'unmatched.{name}'] += 1
+
+
+class ApproximateTimeSynchronizer:
+    """
+    Pair each reference frame with the other cameras' nearest frames within a tolerance.
+
+    A reference frame is decided as soon as no frame still to come can be
+    nearer to it: every other camera has delivered a frame at or after its
+    stamp, or the camera's shortest recent frame interval shows that its
+    next frame would be farther than the one it has. The nearest frame of
+    each other camera is taken when it lies within the tolerance and is not
+    nearer to a later reference frame already waiting; otherwise the
+    reference frame has no partner. Frames are used once, in order: frames
+    of a camera older than its partner in a set are given up, and so are
+    frames too old to pair with any reference frame still to come.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The cameras (two or more, distinct).
+    reference : str
+        The camera whose frames are paired (the published stamp is its).
+    tolerance_ns : int
+        Largest stamp difference in a set, ns (> 0).
+    queue_size : int
+        Most frames kept waiting per camera (>= 1).
+
+    Attributes
+    ----------
+    counts : collections.Counter
+        ``sets_completed``, ``time_jumps``, ``unmatched.<camera>``.
+    last_stamps : dict
+        ``{camera: newest stamp received, ns}`` (cameras heard from).
+
+    """
+
+    def __init__(self, names, reference, tolerance_ns, queue_size=10):
+        names = tuple(names)
+        if len(names) < 2 or len(set(names)) != len(names):
+            raise ValueError(f'names must be two or more distinct cameras, got {list(names)}')
+        if reference not in names:
+            raise ValueError(f'reference {reference!r} is not one of {list(names)}')
+        if int(tolerance_ns) <= 0 or int(queue_size) < 1:
+            raise ValueError(f'tolerance_ns must be > 0 and queue_size >= 1, got '
+                             f'{tolerance_ns!r}, {queue_size!r}')
+        self.names = names
+        self.reference = reference
+        self.tolerance_ns = int(tolerance_ns)
+        self.queue_size = int(queue_size)
+        self.counts = collections.Counter()
+        self.last_stamps = {}
+        self._others = tuple(n for n in names if n != reference)
+        self._queues = {n: collections.deque() for n in names}     # (stamp, frame)
+        self._intervals = {n: collections.deque(maxlen=8) for n in names}
+
+    @property
+    def pending(self):
+        """Return the number of frames waiting, all cameras."""
+        return sum(len(q) for q in self._queues.values())
+
+    def unmatched(self):
+        """Return the number of frames given up without their partners, all cameras."""
+        return sum(v for k, v in self.counts.items() if k.startswith('unmatched.'))
+
+    def add(self, name, stamp, frame):
+        """
+        Add one camera's frame; return the sets it decides.
+
+        Parameters
+        ----------
+        name : str
+            The camera, one of `names`.
+        stamp : int
+            The frame's stamp, ns.
+        frame : object
+            Anything; returned in the sets.
+
+        Returns
+        -------
+        list of (dict, int)
+            ``({camera: frame}, largest stamp difference from the reference
+            frame in ns)`` for every set completed, oldest first.
+
+        """
+        if name not in self.names:
+            raise ValueError(f'unknown camera {name!r}; cameras: {", ".join(self.names)}')
+        stamp = int(stamp)
+        previous = self.last_stamps.get(name)
+        if previous is not None and stamp < previous:
+            self.counts['time_jumps'] += 1
+            for camera, queue in self._queues.items():
+                self.counts[f'unmatched.{camera}'] += len(queue)
+                queue.clear()
+                self._intervals[camera].clear()
+            self.last_stamps.clear()
+            previous = None
+        if previous is not None:
+            self._intervals[name].append(stamp - previous)
+        self.last_stamps[name] = stamp
+        queue = self._queues[name]
+        queue.append((stamp, frame))
+        while len(queue) > self.queue_size:
+            queue.popleft()
+            self.counts[f'unmatched.{name}'] += 1
+        sets = []
+        while self._queues[self.reference]:
+            decided = self._decide()
+            if decided is None:
+                break
+            if decided is not False:
+                sets.append(decided)
+        self._forget_old()
+        return sets
+
+    def _nearest(self, camera, stamp):
+        """Return the nearest frame index of `camera` to `stamp`, None (none), or ... (wait)."""
+        queue = self._queues[camera]
+        before = None
+        for index, (other, _) in enumerate(queue):
+            if other >= stamp:
+                if before is not None and stamp - queue[before][0] <= other - stamp:
+                    return before
+                return index
+            before = index
+        latest = self.last_stamps.get(camera)
+        if latest is not None and latest >= stamp:
+            return before       # the frames at or after it were used or given up
+        intervals = self._intervals[camera]
+        shortest = min(intervals) if intervals else 0
+        anchor = queue[before][0] if before is not None else latest
+        if anchor is None:
+            return ...
+        # Nearer than the frame it has (if any), or within the tolerance?
+        bound = self.tolerance_ns + 1 if before is None else min(stamp - anchor,
+                                                                 self.tolerance_ns + 1)
+        if shortest > 0 and anchor + shortest - stamp >= bound:
+            # Its next frame comes after the tolerance, or farther than this one.
+            return before
+        return ...
+
+    def _decide(self):
+        """Decide the oldest reference frame: a set, False (no partner) or None (wait)."""
+        references = self._queues[self.reference]
+        stamp, frame = references[0]
+        chosen = {}
+        for camera in self._others:
+            index = self._nearest(camera, stamp)
+            if index is ...:
+                return None
+            chosen[camera] = index
+        partnered = True
+        for camera, index in chosen.items():
+            if index is None:
+                partnered = False
+                break
+            other = self._queues[camera][index][0]
+            difference = abs(other - stamp)
+            later = [s for s, _ in list(references)[1:] if abs(s - other) < difference]
+            if difference > self.tolerance_ns or later:
+                partnered = False
+                break
+        references.popleft()
+        if not partnered:
+            self.counts[f'unmatched.{self.reference}'] += 1
+            return False
+        frames = {self.reference: frame}
+        spread = 0
+        for camera, index in chosen.items():
+            queue = self._queues[camera]
+            for _ in range(index):
+                queue.popleft()
+                self.counts[f'unmatched.{camera}'] += 1
+            other, frames[camera] = queue.popleft()
+            spread = max(spread, abs(other - stamp))
+        self.counts['sets_completed'] += 1
+        return frames, spread
+
+    def _forget_old(self):
+        """Give up frames too old to pair with any reference frame still to come."""
+        references = self._queues[self.reference]
+        if references:
+            earliest = references[0][0]
+        elif self.reference in self.last_stamps:
+            earliest = self.last_stamps[self.reference] + 1
+        else:
+            return
+        for camera in self._others:
+            queue = self._queues[camera]
+            while queue and queue[0][0] < earliest - self.tolerance_ns:
+                queue.popleft()
+                self.counts[f'unmatched.{camera}'] += 1
