@@ -203,3 +203,54 @@ def test_the_record_writer_refuses_more_points_than_it_made_room_for():
         writer.serialized(Header().stamp, 11, True)
     with pytest.raises(ValueError, match='distinct non-empty strings'):
         CloudRecordWriter(('x', 'x'))
+
+
+def _random_image(rng):
+    from sensor_msgs.msg import Image
+    msg = Image()
+    msg.header.stamp.sec = int(rng.integers(-2 ** 31, 2 ** 31))
+    msg.header.stamp.nanosec = int(rng.integers(0, 10 ** 9))
+    msg.header.frame_id = ''.join(rng.choice(list('abcxyz_/é'), int(rng.integers(0, 12))))
+    msg.height, msg.width = int(rng.integers(0, 50)), int(rng.integers(0, 50))
+    msg.encoding = str(rng.choice(['mono8', 'rgb8', 'mono16', '']))
+    msg.is_bigendian = bool(rng.integers(0, 2))
+    msg.step = int(rng.integers(0, 200))
+    msg.data = array.array('B', rng.integers(0, 256, int(rng.integers(0, 3000)), dtype=np.uint8))
+    return msg
+
+
+def test_images_read_from_their_bytes_equal_rclpys_in_place():
+    from stereo_normal_ros.ros.cdr import ImageReader, ImageView
+    rng = np.random.default_rng(11)
+    reader = ImageReader()
+    for _ in range(200):
+        msg = _random_image(rng)
+        serialized = serialize_message(msg)
+        view = reader.image(serialized)
+        assert isinstance(view, ImageView)
+        assert (view.header.stamp.sec, view.header.stamp.nanosec, view.header.frame_id) == \
+            (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id)
+        assert (view.height, view.width, view.encoding, view.is_bigendian, view.step) == \
+            (msg.height, msg.width, msg.encoding, msg.is_bigendian, msg.step)
+        assert bytes(view.data) == msg.data.tobytes() and view.data.readonly
+        # A view of the received buffer, not a copy.
+        assert view.data.obj is serialized
+
+
+def test_compressed_images_read_from_their_bytes_and_anything_else_falls_back():
+    from sensor_msgs.msg import CompressedImage, Image
+    from stereo_normal_ros.ros.cdr import CompressedImageView, ImageReader
+    reader = ImageReader()
+    msg = CompressedImage(format='bgr8; jpeg compressed bgr8', data=bytes(range(250)) * 3)
+    msg.header.frame_id = 'cam'
+    msg.header.stamp.sec = 12
+    view = reader.compressed(serialize_message(msg))
+    assert isinstance(view, CompressedImageView)
+    assert view.format == msg.format and bytes(view.data) == bytes(msg.data)
+    assert view.header.stamp.sec == 12 and view.header.frame_id == 'cam'
+    # Trailing bytes it does not accept: rclpy's deserialiser reads the message.
+    image = Image(height=1, width=2, encoding='mono8', step=2, data=b'\x01\x02')
+    fallback = reader.image(serialize_message(image) + b'trailing bytes')
+    assert isinstance(fallback, Image) and fallback.data.tobytes() == b'\x01\x02'
+    with pytest.raises(ValueError, match='cannot be deserialised'):
+        reader.compressed(b'\x00\x01\x00\x00\xff')

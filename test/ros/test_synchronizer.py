@@ -64,3 +64,53 @@ def test_a_duplicate_replaces_and_is_counted_and_bad_use_is_refused():
         ExactTimeSynchronizer(['left'])
     with pytest.raises(ValueError, match='queue_size must be >= 1'):
         ExactTimeSynchronizer(['a', 'b'], queue_size=0)
+
+
+def _approximate(offsets_ms, tolerance_ms=10, period_ms=33, frames=10, first='left'):
+    from stereo_normal_ros.ros.synchronizer import ApproximateTimeSynchronizer
+    sync = ApproximateTimeSynchronizer(['left', 'right'], 'left', tolerance_ms * 10 ** 6)
+    sets = []
+    for k in range(frames):
+        t = k * period_ms * 10 ** 6
+        order = [('left', t), ('right', t + offsets_ms * 10 ** 6)]
+        for name, stamp in (order if first == 'left' else order[::-1]):
+            sets += sync.add(name, stamp, (name, k))
+    return sync, sets
+
+
+def test_approximate_pairs_every_frame_within_the_tolerance_in_order_one_to_one():
+    for offset, first in ((5, 'left'), (-5, 'right'), (9, 'left')):
+        sync, sets = _approximate(offset, first=first)
+        # The last frame may wait for the next one of the other camera (offset before).
+        assert len(sets) >= 9, (offset, first)
+        assert [s['left'][1] for s, _ in sets] == [s['right'][1] for s, _ in sets]
+        assert [s['left'][1] for s, _ in sets] == list(range(len(sets)))
+        assert all(d == abs(offset) * 10 ** 6 for _, d in sets)
+
+
+def test_approximate_pairs_nothing_beyond_the_tolerance_and_counts_it():
+    sync, sets = _approximate(15)
+    assert sets == []
+    assert sync.counts['unmatched.left'] >= 9 and sync.unmatched() >= 18
+
+
+def test_approximate_with_a_camera_at_half_the_rate_pairs_each_of_its_frames_once():
+    from stereo_normal_ros.ros.synchronizer import ApproximateTimeSynchronizer
+    sync = ApproximateTimeSynchronizer(['left', 'right'], 'left', 5 * 10 ** 6)
+    sets = []
+    for k in range(20):
+        sets += sync.add('left', k * 10 ** 7, k)
+        if k % 2 == 0:
+            sets += sync.add('right', k * 10 ** 7 + 2 * 10 ** 6, k)
+    assert [s['left'] for s, _ in sets] == [s['right'] for s, _ in sets]
+    assert [s['left'] for s, _ in sets] == list(range(0, 20, 2))[:len(sets)]
+    assert len(sets) >= 9
+
+
+def test_approximate_starts_afresh_when_time_goes_back():
+    from stereo_normal_ros.ros.synchronizer import ApproximateTimeSynchronizer
+    sync = ApproximateTimeSynchronizer(['left', 'right'], 'left', 5 * 10 ** 6)
+    sync.add('left', 10 ** 9, 'a')
+    assert sync.add('left', 10, 'b') == [] and sync.counts['time_jumps'] == 1
+    [(frames, difference)] = sync.add('right', 12, 'c')
+    assert frames == {'left': 'b', 'right': 'c'} and difference == 2
