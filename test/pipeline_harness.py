@@ -5,6 +5,7 @@
 import threading
 import time
 
+import numpy as np
 import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -50,7 +51,8 @@ class Pipeline(SpunNodes):
     """The matcher node, optionally the triangulation node, and a client node."""
 
     def __init__(self, matcher_parameters, triangulation_parameters=None,
-                 cameras=('left', 'right'), image_qos=None):
+                 cameras=('left', 'right'), image_qos=None, image_topic='image_rect',
+                 image_type=Image):
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.nodes = []
@@ -73,7 +75,7 @@ class Pipeline(SpunNodes):
                 PointCloud2, topic, lambda msg, topic=topic: self._on(topic, msg), reliable)
         image_qos = image_qos or QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.image_pubs = {name: self.client.create_publisher(
-            Image, f'{name}/image_rect', image_qos) for name in cameras}
+            image_type, f'{name}/{image_topic}', image_qos) for name in cameras}
         self.pairs_pub = self.client.create_publisher(PointCloud2, 'keypoint_pairs', reliable)
         self.info_pubs = {name: self.client.create_publisher(
             CameraInfo, f'{name}/camera_info', 10) for name in cameras}
@@ -114,7 +116,7 @@ class Pipeline(SpunNodes):
         before = self.count(expect) if expect else 0
         for name, image in images.items():
             self.wait_for_subscribers(self.image_pubs[name])
-            msg = image if isinstance(image, Image) else array_to_image(
+            msg = image if not isinstance(image, np.ndarray) else array_to_image(
                 image, encoding, header(stamp_ns, f'{name}_optical'))
             self.image_pubs[name].publish(msg)
         if expect is None:
