@@ -9,6 +9,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 
 
 def generate_launch_description():
@@ -19,12 +20,30 @@ def generate_launch_description():
     cameras = ('left', 'right', 'top')
     arguments = [DeclareLaunchArgument(
         'params_file', default_value=default_params,
-        description='YAML file with the parameters of both nodes (rig, matcher, limits)')]
+        description='YAML file with the parameters of both nodes (rig, matcher, limits)'),
+        DeclareLaunchArgument(
+            'image_transport', default_value='raw',
+            description='raw: sensor_msgs/Image; compressed: CompressedImage on '
+                        '<image>/compressed'),
+        DeclareLaunchArgument(
+            'rectify', default_value='false',
+            description='true: the matcher rectifies <camera>_image_raw with the camera info'),
+        DeclareLaunchArgument(
+            'sync_tolerance_s', default_value='0.0',
+            description='0: identical stamps pair; > 0: nearest stamps within this many s')]
+    streams = {
+        'image_transport': LaunchConfiguration('image_transport'),
+        'rectify': ParameterValue(LaunchConfiguration('rectify'), value_type=bool),
+        'sync_tolerance_s': ParameterValue(LaunchConfiguration('sync_tolerance_s'),
+                                           value_type=float)}
     for camera in cameras:
         arguments += [
             DeclareLaunchArgument(
                 f'{camera}_image', default_value=f'/{camera}/image_rect',
                 description=f'rectified image topic of camera {camera}'),
+            DeclareLaunchArgument(
+                f'{camera}_image_raw', default_value=f'/{camera}/image_raw',
+                description=f'raw image topic of camera {camera} (with rectify:=true)'),
             DeclareLaunchArgument(
                 f'{camera}_camera_info', default_value=f'/{camera}/camera_info',
                 description=f'camera info topic of camera {camera}')]
@@ -35,9 +54,11 @@ def generate_launch_description():
             package='stereo_normal_ros',
             executable='stereo_matcher_node',
             name='stereo_keypoint_matcher',
-            parameters=[params_file],
+            parameters=[params_file, streams],
             remappings=[(f'{camera}/image_rect', LaunchConfiguration(f'{camera}_image'))
-                        for camera in cameras] + info_remappings,
+                        for camera in cameras] +
+            [(f'{camera}/image_raw', LaunchConfiguration(f'{camera}_image_raw'))
+             for camera in cameras] + info_remappings,
             output='screen',
         ),
         Node(

@@ -338,16 +338,25 @@ def test_pipeline_launch_file_starts_both_nodes_from_one_parameter_file():
     params = [name for name in ast.walk(tree) if isinstance(name, ast.Assign)
               and ast.unparse(name.value) == "LaunchConfiguration('params_file')"]
     assert len(params) == 1
-    for node in nodes:
-        assert ast.unparse(node['parameters']) == '[params_file]'
-    # Arguments: the parameter file, and an image and a camera-info topic per camera.
-    assert declared == ["'params_file'", "f'{camera}_image'", "f'{camera}_camera_info'"]
+    matcher_params, triangulation_params = (ast.unparse(n['parameters']) for n in nodes)
+    assert matcher_params == '[params_file, streams]'
+    assert triangulation_params == '[params_file]'
+    # Arguments: the parameter file, the matcher's streams, and image (rectified, raw)
+    # and camera-info topics per camera.
+    assert declared == ["'params_file'", "'image_transport'", "'rectify'",
+                        "'sync_tolerance_s'", "f'{camera}_image'", "f'{camera}_image_raw'",
+                        "f'{camera}_camera_info'"]
+    [streams] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
+                 and ast.unparse(n.targets[0]) == 'streams']
+    for name in ('image_transport', 'rectify', 'sync_tolerance_s'):
+        assert f"'{name}': " in streams and f"LaunchConfiguration('{name}')" in streams
     cameras = [ast.literal_eval(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
                and ast.unparse(n.targets[0]) == 'cameras']
     assert cameras == [('left', 'right', 'top')]
     # Both nodes take the camera-info remappings; the matcher the image ones too.
     matcher, triangulation = (ast.unparse(n['remappings']) for n in nodes)
     assert "(f'{camera}/image_rect', LaunchConfiguration(f'{camera}_image'))" in matcher
+    assert "(f'{camera}/image_raw', LaunchConfiguration(f'{camera}_image_raw'))" in matcher
     assert matcher.endswith('+ info_remappings') and triangulation == 'info_remappings'
     [info] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
               and ast.unparse(n.targets[0]) == 'info_remappings']

@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 
 from stereo_normal_ros.tools.arguments import positive_int
+from stereo_normal_ros.tools.bench_decode import decode_costs, print_decode_costs
 from stereo_normal_ros.tools.machine import machine_facts, machine_line
 
 _SIZES = {'real': None, '720p': (1280, 720)}
@@ -252,6 +253,7 @@ def run(sizes=('real', '720p'), repeat=30, frames=100, with_latency=True, encodi
         result['frame_rate'] += frame_rate(size, repeat)
         result['peers'] += peers(size, repeat)
     result['ratios'] = ratios(result)
+    result['decode'] = decode_costs(sizes, repeat)
     if with_latency:
         for size in sizes:
             result['latency'].append(latency(size, frames, encoding))
@@ -307,6 +309,7 @@ def _command(args):
             verdict = 'meets' if row['frames_per_s'] >= _FRAME_TARGET_FPS else 'misses'
             print(f'  target >= {_FRAME_TARGET_FPS:g} frames/s at 1280x720: {verdict} it '
                   f'({row["frames_per_s"]:.1f})')
+    print_decode_costs(result['decode'])
     if result['latency']:
         profile = os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') or 'default Fast DDS'
         print(f'image-in to points-out, both nodes as subprocesses over localhost DDS '

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import CompressedImage
 from stereo_normal_ros.ros.compressed import (
-    COMPRESSED_REASON, compressed_codec, compressed_to_gray, CompressedImageError)
+    compressed_codec, COMPRESSED_REASON, compressed_to_gray, CompressedImageError)
 
 RNG = np.random.default_rng(3)
 GRAY = cv2.GaussianBlur(RNG.integers(0, 256, (60, 80)).astype(np.uint8), (0, 0), 1.0)
