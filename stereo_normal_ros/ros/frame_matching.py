@@ -103,6 +103,10 @@ class FrameMatcher:
         """Wait for the detection threads and stop them."""
         self._pool.shutdown(wait=True)
 
+    def restart_sync(self) -> None:
+        """Give up every incomplete frame set (the clock went back): start afresh."""
+        self._sync.restart()
+
     # -- inputs -----------------------------------------------------------
 
     def on_camera_info(self, msg: object, camera: str) -> None:

@@ -20,7 +20,7 @@ import numpy as np
 from stereo_normal_ros.core.geometry import NormalStereoRig
 from stereo_normal_ros.core.matching import DETECTORS, MatcherConfig
 from stereo_normal_ros.ros.parameter_spec import check_ranges, ParameterSpec
-from stereo_normal_ros.ros.rig_config import rig_cameras, RIG_PARAMETERS
+from stereo_normal_ros.ros.rig_config import AUTOSTART, rig_cameras, RIG_PARAMETERS
 
 __all__ = ['MATCHER_SETTINGS', 'MatcherNodeConfig', 'NODE_NAME', 'PARAMETERS', 'PairLine',
            'matcher_config_from_parameters']
@@ -86,6 +86,7 @@ PARAMETERS = (
     *(ParameterSpec(name, _KIND[type(getattr(_DEFAULTS, name))], getattr(_DEFAULTS, name),
                     text, *(limits or (None, None)))
       for name, (text, limits) in _SETTINGS.items()),
+    AUTOSTART,
     _RIG['cameras.{camera}.position'],
 )
 

@@ -10,7 +10,10 @@ the rig; pairs frames by exact stamp; detects and matches features with
 :mod:`stereo_normal_ros.core.matching`; publishes ``keypoint_pairs`` (what the
 triangulation node reads, plus ``score`` and ``ratio``), with three or more
 cameras ``keypoint_tracks``, and ``/diagnostics``. A bad image is dropped,
-counted and reported, never fatal.
+counted and reported, never fatal. A managed node
+(:class:`~stereo_normal_ros.ros.node_base.NodeShell`): ``configure`` builds
+the matcher, its publishers and subscriptions; images are matched only while
+``active`` (camera info is taken whenever configured).
 
 This module is the ROS wiring only: the work is
 :class:`~stereo_normal_ros.ros.frame_matching.FrameMatcher`'s, the
@@ -30,6 +33,7 @@ from stereo_normal_ros.ros.frame_matching import FrameMatcher, PAIR_FIELDS
 from stereo_normal_ros.ros.matcher_config import (
     matcher_config_from_parameters, MatcherNodeConfig, NODE_NAME, PARAMETERS)
 from stereo_normal_ros.ros.node_base import NodeShell
+from stereo_normal_ros.ros.reporting import DiagnosticReport
 from stereo_normal_ros.ros.runtime import run_node
 
 __all__ = ['MatcherNode', 'NODE_NAME', 'PAIR_FIELDS', 'main']
@@ -40,20 +44,26 @@ class MatcherNode(NodeShell):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__(NODE_NAME, PARAMETERS, drop_noun='frame', **kwargs)
-        config = matcher_config_from_parameters(self.parameter_values())
-        depth = int(self.value('keypoint_qos_depth'))
+        self.matching = None
+        self.start()
+
+    def configure(self, values: dict) -> None:
+        """Build the matcher, its publishers and subscriptions; raise to fail."""
+        config = matcher_config_from_parameters(values)
+        depth = int(values['keypoint_qos_depth'])
         reliable = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
-        self._pairs_pub = self.create_publisher(PointCloud2, 'keypoint_pairs', reliable)
+        self._pairs_pub = self.create_lifecycle_publisher(PointCloud2, 'keypoint_pairs', reliable)
         self._tracks_pub = None
         if len(self.camera_names) >= 3:
-            self._tracks_pub = self.create_publisher(PointCloud2, 'keypoint_tracks', reliable)
+            self._tracks_pub = self.create_lifecycle_publisher(
+                PointCloud2, 'keypoint_tracks', reliable)
         self.matching = FrameMatcher(
-            self.camera_names, config, int(self.value('sync_queue_size')), self.reporter,
+            self.camera_names, config, int(values['sync_queue_size']), self.reporter,
             self._pairs_pub.publish,
             self._tracks_pub.publish if self._tracks_pub is not None else None)
         # Images: reliable (large messages over a best-effort transport get
         # lost); `qos_overrides.<topic>.subscription.*` parameters change it.
-        image_depth = int(self.value('image_qos_depth'))
+        image_depth = int(values['image_qos_depth'])
         overrides = QoSOverridingOptions.with_default_policies()
         quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
         guarded = self.reporter.guarded
@@ -62,20 +72,29 @@ class MatcherNode(NodeShell):
             # profile object it is given, which would leak into the next topic.
             self.create_subscription(
                 Image, f'{camera}/image_rect',
-                lambda msg, camera=camera: guarded(self.matching.on_image, msg, camera),
+                lambda msg, camera=camera: self.active and guarded(
+                    self.matching.on_image, msg, camera),
                 QoSProfile(depth=image_depth, reliability=ReliabilityPolicy.RELIABLE),
                 qos_overriding_options=overrides)
             self.create_subscription(
                 CameraInfo, f'{camera}/camera_info',
                 lambda msg, camera=camera: guarded(self.matching.on_camera_info, msg, camera),
                 qos_profile_sensor_data, event_callbacks=quiet)
-        self.accept_parameter_updates()
-        self.start_diagnostics(self._publish_diagnostics)
         left, right = config.triangulation_pair
         self.reporter.info(
             f'matching {left}/{right} ({config.matcher.detector}, '
             f'{config.matcher.max_features} features); cameras: '
             f'{", ".join(self.camera_names)}')
+
+    def release(self) -> None:
+        """Stop the detection threads and drop the matcher."""
+        if self.matching is not None:
+            self.matching.shut_down()
+        self.matching = None
+
+    def clock_jumped_back(self) -> None:
+        """Give up the frames waiting for their partners: their time is gone."""
+        self.matching.restart_sync()
 
     @property
     def config(self) -> MatcherNodeConfig:
@@ -92,14 +111,13 @@ class MatcherNode(NodeShell):
 
     def counts(self) -> dict:
         """Return a copy of the frame and drop counters, the synchroniser's included."""
+        if self.matching is None:
+            return dict(self.reporter.counts)
         return self.matching.counts()
 
-    def _publish_diagnostics(self) -> None:
-        self.publish_report(self.matching.report())
-
-    def shut_down(self) -> None:
-        """Stop the detection threads."""
-        self.matching.shut_down()
+    def report(self) -> DiagnosticReport:
+        """Return the node's /diagnostics status."""
+        return self.matching.report()
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -1,29 +1,64 @@
 # SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
 # SPDX-License-Identifier: Apache-2.0
 """
-What both node shells share: parameters, their two-phase update, diagnostics, shutdown.
+What both node shells share: the lifecycle, parameters, their update, clock, diagnostics.
 
-:class:`NodeShell` is the rclpy ``Node`` both nodes derive from. It declares
-the node's parameters from their specs, judges an update in two phases
-(:meth:`NodeShell.stage_parameters` validates and builds everything, raising
-ValueError to reject; :meth:`NodeShell.apply_parameters` then swaps it in),
-serves ``~/set_parameters`` so that one request is one change, counts and
-logs through a :class:`stereo_normal_ros.ros.reporting.Reporter`, publishes
-a :class:`stereo_normal_ros.ros.reporting.DiagnosticReport` as a
-``DiagnosticArray`` and logs its counters when it is destroyed.
+:class:`NodeShell` is the managed (lifecycle) rclpy node both nodes derive
+from (``rclpy.lifecycle``: ``~/change_state``, ``~/get_state``,
+``~/get_available_states``, ``~/get_available_transitions``). A shell says
+what to build in :meth:`NodeShell.configure` (publishers through
+``create_lifecycle_publisher``, subscriptions, services, handlers), what to
+release in :meth:`NodeShell.release` and, optionally, what to do on
+:meth:`NodeShell.activate`, :meth:`NodeShell.deactivate` and
+:meth:`NodeShell.clock_jumped_back`; this class does the rest:
+
+- ``configure`` reads the parameters and calls the shell's ``configure``; a
+  ValueError fails the transition with the reason in the log, and whatever
+  was created meanwhile is destroyed (the node stays ``unconfigured``).
+- ``activate`` enables the lifecycle publishers and the diagnostics timer
+  and sets :attr:`NodeShell.active`; the shells' data callbacks answer only
+  while it is set. ``deactivate`` clears it, so nothing is published after it.
+- ``cleanup`` destroys every entity ``configure`` created and calls
+  ``release``; ``shutdown`` does the same from any state, and
+  :attr:`NodeShell.finalized` then tells the run loop to end.
+- ``autostart`` (read-only, default true): :meth:`NodeShell.start`
+  configures and activates at once, raising ValueError when configuring fails.
+
+It also declares the node's parameters from their specs, judges an update
+in two phases (:meth:`NodeShell.stage_parameters` validates and builds
+everything, raising ValueError to reject; :meth:`NodeShell.apply_parameters`
+then swaps it in; while unconfigured every update is taken, and ``configure``
+judges it), serves ``~/set_parameters`` so that one request is one change,
+counts and logs through a :class:`stereo_normal_ros.ros.reporting.Reporter`
+whose throttles run on the node's clock (simulated time with
+``use_sim_time``), counts and logs a clock that jumps back (then calls
+``clock_jumped_back``), publishes a
+:class:`stereo_normal_ros.ros.reporting.DiagnosticReport` as a
+``DiagnosticArray`` every ``diagnostics_period_s`` of that clock while
+active, and logs its counters when it is destroyed.
 """
 
 import collections
+import itertools
 import sys
 from typing import Callable, Mapping, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParameters
+from rclpy.client import Client
+from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
+from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import ParameterNotDeclaredException
+from rclpy.lifecycle import LifecycleNodeMixin, LifecyclePublisher, LifecycleState
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
+from rclpy.service import Service
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 
 from stereo_normal_ros.ros.parameter_spec import ParameterSpec
 from stereo_normal_ros.ros.parameters import (
@@ -32,10 +67,15 @@ from stereo_normal_ros.ros.reporting import DiagnosticReport, Reporter, shutdown
 
 __all__ = ['NodeShell']
 
+_SUCCESS = TransitionCallbackReturn.SUCCESS
+_FAILURE = TransitionCallbackReturn.FAILURE
+#: How often a node on simulated time looks for the first /clock message (steady time).
+_CLOCK_WAIT_PERIOD_S = 1.0
 
-class NodeShell(Node):
+
+class NodeShell(LifecycleNodeMixin, Node):
     """
-    An rclpy node with declared parameter specs, a two-phase update and diagnostics.
+    A managed rclpy node with declared parameter specs, a two-phase update and diagnostics.
 
     Parameters
     ----------
@@ -58,21 +98,214 @@ class NodeShell(Node):
         The declared parameters' names, in order.
     camera_names : tuple of str
         The rig's cameras (the read-only ``camera_names``).
+    configured : bool
+        Whether what ``configure`` builds exists (inactive or active).
+    active : bool
+        Whether the node processes and publishes (the ``active`` state).
 
     """
 
     def __init__(self, node_name: str, specs: Sequence[ParameterSpec], *,
                  drop_noun: str = 'message', **kwargs: object) -> None:
-        super().__init__(node_name, **kwargs)
+        Node.__init__(self, node_name, **kwargs)
         self.default_name = node_name
-        self.reporter = Reporter(self.get_logger(), drop_noun=drop_noun)
+        self.reporter = Reporter(self.get_logger(), drop_noun=drop_noun, clock=self.now_s)
         self.declared = declare_specs(self, specs)
         self.camera_names = tuple(self.value('camera_names') or ())
+        self.configured = False
+        self.active = False
+        self._built = []
+        self._diagnostics_timer = None
+        self.configure_error = ''
         self._staged = None
         self._posted = collections.deque()
-        self._diagnostics_pub = self.create_publisher(
+        LifecycleNodeMixin.__init__(self)
+        self._diagnostics_pub = self.create_lifecycle_publisher(
             DiagnosticArray, '/diagnostics', 10,
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self._take_over_set_parameters_service()
+        self._clock_jump = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
+                          on_clock_change=False),
+            post_callback=self._on_clock_jump)
+        self._clock_wait = None
+        if self.get_clock().ros_time_is_active and self.get_clock().now().nanoseconds == 0:
+            self.reporter.info('use_sim_time is true: waiting for the first /clock message '
+                               '(/diagnostics and the throttles run on it)')
+            self._clock_wait = self.create_timer(
+                _CLOCK_WAIT_PERIOD_S, self._look_for_clock,
+                clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def start(self) -> None:
+        """
+        Configure and activate the node when ``autostart`` is true (the shells' last step).
+
+        Raises
+        ------
+        ValueError
+            With the reason, when configuring fails (an invalid configuration).
+
+        """
+        if not self.value('autostart'):
+            self.reporter.info('autostart is false: unconfigured, waiting for a lifecycle '
+                               'manager (or ros2 lifecycle set)')
+            return
+        if self.trigger_configure() != _SUCCESS:
+            raise ValueError(self.configure_error)
+        self.trigger_activate()
+
+    # -- what a shell says (its lifecycle hooks) --------------------------
+
+    def configure(self, values: Mapping[str, object]) -> None:
+        """Build what the parameter ``values`` describe; raise ValueError to fail."""
+        raise NotImplementedError
+
+    def release(self) -> None:
+        """Stop and drop what :meth:`configure` built besides ROS entities (workers)."""
+
+    def activate(self) -> None:
+        """Start what runs only while active (after the publishers are enabled)."""
+
+    def deactivate(self) -> None:
+        """Stop what runs only while active."""
+
+    def clock_jumped_back(self) -> None:
+        """Forget what the old time held (a synchroniser, windows); while configured."""
+
+    # -- the lifecycle transitions -----------------------------------------
+
+    @property
+    def state(self) -> str:
+        """Return the lifecycle state's label ('unconfigured', 'active', ...)."""
+        return self._state_machine.current_state[1]
+
+    @property
+    def finalized(self) -> bool:
+        """Return whether the node has been shut down (the process may end)."""
+        return self.state == 'finalized'
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Read and validate the parameters, build what they describe; fail with the reason."""
+        before = self._entity_ids()
+        self.configure_error = ''
+        try:
+            self.configure(self.parameter_values())
+            self._diagnostics_timer = self.create_timer(
+                float(self.value('diagnostics_period_s')), self.publish_diagnostics,
+                autostart=False)
+        except (ValueError, TypeError) as exc:
+            self.configure_error = str(exc)
+            self._built = self._new_entities(before)
+            self._release()
+            self.reporter.error(f'configure failed: {exc}')
+            return _FAILURE
+        self._built = self._new_entities(before)
+        self.configured = True
+        self.reporter.info('configured')
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Enable the publishers and the diagnostics timer; start processing."""
+        result = super().on_activate(state)
+        self.active = True
+        self.activate()
+        self._diagnostics_timer.reset()
+        self.reporter.info('activated')
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop processing and publishing; keep everything configure built."""
+        self._deactivate()
+        self.reporter.info('deactivated')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Release what configure built."""
+        self._release()
+        self.reporter.info('cleaned up')
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Deactivate and release whatever the state ``state`` holds; then finalized."""
+        if self.active:
+            self._deactivate()
+            super().on_deactivate(state)
+        self._release()
+        self.reporter.info(f'shut down from {state.label}')
+        return super().on_shutdown(state)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Release everything after a transition raised; back to unconfigured."""
+        self.reporter.error(f'a transition from {state.label} failed; releasing everything')
+        if self.active:
+            self._deactivate()
+            super().on_deactivate(state)
+        self._release()
+        return _SUCCESS
+
+    def _deactivate(self) -> None:
+        self.active = False
+        if self._diagnostics_timer is not None:
+            self._diagnostics_timer.cancel()
+        self.deactivate()
+
+    def _entity_ids(self) -> set:
+        return {id(e) for e in itertools.chain(self.publishers, self.subscriptions,
+                                               self.services, self.timers, self.clients)}
+
+    def _new_entities(self, before: set) -> list:
+        return [e for e in itertools.chain(self.publishers, self.subscriptions, self.services,
+                                           self.timers, self.clients) if id(e) not in before]
+
+    def _release(self) -> None:
+        """Destroy the entities configure created, then the shell's :meth:`release`."""
+        self.configured = False
+        self.active = False
+        built, self._built, self._diagnostics_timer = self._built, [], None
+        for entity in built:
+            if isinstance(entity, LifecyclePublisher):
+                self.destroy_lifecycle_publisher(entity)
+            elif isinstance(entity, Publisher):
+                self.destroy_publisher(entity)
+            elif isinstance(entity, Subscription):
+                self.destroy_subscription(entity)
+            elif isinstance(entity, Service):
+                self.destroy_service(entity)
+            elif isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            elif isinstance(entity, Client):
+                self.destroy_client(entity)
+        self.release()
+
+    def inactive(self, response: object, what: str) -> object:
+        """Fill a Trigger-like ``response``: ``what`` is refused while not active."""
+        response.success = False
+        response.message = f'inactive: the node is {self.state}; {what} needs it active'
+        return response
+
+    # -- the clock ----------------------------------------------------------
+
+    def now_s(self) -> float:
+        """Return the node's clock in seconds (simulated time with ``use_sim_time``)."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_clock_jump(self, jump: TimeJump) -> None:
+        """Count and log a clock that went back (a bag that loops); reset what it held."""
+        self.reporter.counts['clock_jumps_back'] += 1
+        self.reporter.warn(
+            f'the clock jumped back by {-jump.delta.nanoseconds * 1e-9:.3f} s (a bag '
+            f'replayed again?): starting afresh (jump {self.reporter.counts["clock_jumps_back"]})')
+        if self.configured:
+            self.reporter.guarded(self.clock_jumped_back)
+
+    def _look_for_clock(self) -> None:
+        if self.get_clock().now().nanoseconds == 0:
+            return
+        self.reporter.info(f'first /clock message: simulated time {self.now_s():.3f} s')
+        self.destroy_timer(self._clock_wait)
+        self._clock_wait = None
 
     # -- parameters -------------------------------------------------------
 
@@ -97,12 +330,6 @@ class NodeShell(Node):
         """Apply what :meth:`stage_parameters` returned. Subclasses override it."""
         raise NotImplementedError
 
-    def accept_parameter_updates(self) -> None:
-        """Judge parameter updates from now on (call once the handlers exist)."""
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.add_post_set_parameters_callback(self._after_set_parameters)
-        self._take_over_set_parameters_service()
-
     def set_values(self, values: Mapping[str, object]) -> SetParametersResult:
         """Set declared parameters to ``values`` in one atomic update (types as declared)."""
         return self.set_parameters_atomically([
@@ -110,6 +337,8 @@ class NodeShell(Node):
             for name, value in values.items()])
 
     def _on_set_parameters(self, parameters: list) -> SetParametersResult:
+        if not self.configured:
+            return SetParametersResult(successful=True)    # configure judges them
         try:
             staged = self.stage_parameters(self.parameter_values(parameters))
         except (ValueError, TypeError) as exc:
@@ -185,9 +414,14 @@ class NodeShell(Node):
 
     # -- diagnostics and shutdown -----------------------------------------
 
-    def start_diagnostics(self, publish: Callable[[], None]) -> None:
-        """Call ``publish`` every ``diagnostics_period_s``."""
-        self.create_timer(float(self.value('diagnostics_period_s')), publish)
+    def report(self) -> DiagnosticReport:
+        """Return the node's /diagnostics status (while configured). Subclasses override it."""
+        raise NotImplementedError
+
+    def publish_diagnostics(self) -> None:
+        """Publish :meth:`report` on ``/diagnostics`` (only while active)."""
+        if self.active:
+            self.publish_report(self.report())
 
     def publish_report(self, report: DiagnosticReport) -> None:
         """Publish ``report`` on ``/diagnostics`` as this node's status."""
@@ -202,15 +436,17 @@ class NodeShell(Node):
         """Return a copy of the node's counters."""
         return dict(self.reporter.counts)
 
-    def shut_down(self) -> None:
-        """Stop what the node runs besides callbacks (workers, threads); before destroy."""
-
     def destroy_node(self) -> None:
-        """Stop the node's work, log the counters, then destroy the node."""
-        self.shut_down()
+        """Release what the node built, log the counters, then destroy the node."""
+        if self.configured:
+            self._deactivate()
+            self._release()
         text = shutdown_line(self.counts())
         if self.context.ok():
             self.get_logger().info(text)
         else:   # after a signal the context is gone, and /rosout with it
             print(f'[{self.default_name}] {text}', file=sys.stderr)
+        self._clock_jump.unregister()
         super().destroy_node()
+        # The state machine holds the rcl node: without this it stays in the graph.
+        self._state_machine.destroy_when_not_in_use()

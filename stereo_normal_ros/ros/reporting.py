@@ -70,6 +70,9 @@ class Reporter:
         Where the lines go.
     drop_noun : str
         What a dropped input is called in the log ('message', 'frame').
+    clock : callable, optional
+        Returns the time in seconds the throttles run on (the node's clock,
+        simulated time included); ``time.monotonic`` by default.
 
     Attributes
     ----------
@@ -78,8 +81,10 @@ class Reporter:
 
     """
 
-    def __init__(self, logger: Logger, *, drop_noun: str = 'message') -> None:
+    def __init__(self, logger: Logger, *, drop_noun: str = 'message',
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.logger = logger
+        self.clock = clock
         self.counts = collections.Counter()
         self._drop_noun = drop_noun
         self._last_warned = {}
@@ -98,8 +103,9 @@ class Reporter:
 
     def warn_throttled(self, key: str, text: str, *, error: bool = False) -> None:
         """Log ``text`` at most once per :data:`LOG_THROTTLE_S` per ``key``."""
-        now = time.monotonic()
-        if now - self._last_warned.get(key, -math.inf) < LOG_THROTTLE_S:
+        now = self.clock()
+        # A clock that went back (a looping bag) ends the throttle.
+        if 0.0 <= now - self._last_warned.get(key, -math.inf) < LOG_THROTTLE_S:
             return
         self._last_warned[key] = now
         # Two call sites: rclpy refuses two severities from one.

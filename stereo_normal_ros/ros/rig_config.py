@@ -7,7 +7,8 @@ Pure Python and numpy (no rclpy). :data:`RIG_PARAMETERS` are the specs of
 ``camera_names``, ``triangulation_pair``, ``optical_axis``,
 ``image_x_axis``, ``normal_tolerance`` and ``cameras.{camera}.position``:
 the triangulation node and the matcher declare the same ones, and the
-shipped parameter file gives them once, in its ``/**`` section.
+shipped parameter file gives them once, in its ``/**`` section. Both also
+declare :data:`AUTOSTART` (how the managed node starts).
 """
 
 from typing import Mapping
@@ -16,7 +17,7 @@ import numpy as np
 
 from stereo_normal_ros.ros.parameter_spec import ParameterSpec
 
-__all__ = ['RIG_PARAMETERS', 'frozen_vector', 'rig_cameras']
+__all__ = ['AUTOSTART', 'RIG_PARAMETERS', 'frozen_vector', 'rig_cameras']
 
 #: The rig's parameters, in declaration order (the per-camera one last).
 RIG_PARAMETERS = (
@@ -35,6 +36,12 @@ RIG_PARAMETERS = (
     ParameterSpec('cameras.{camera}.position', 'double_array', None,
                   'projection centre of camera {camera}, base frame, m'),
 )
+
+#: Whether a managed node configures and activates itself at start.
+AUTOSTART = ParameterSpec(
+    'autostart', 'bool', True,
+    'true: configure and activate at start (ros2 run, plain launch); false: stay '
+    'unconfigured for a lifecycle manager or ros2 lifecycle set', read_only=True)
 
 
 def frozen_vector(value: object, size: int, name: str) -> np.ndarray:

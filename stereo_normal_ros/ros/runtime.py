@@ -12,14 +12,17 @@ import ctypes.util
 import os
 import signal
 import sys
+import time
 import warnings
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-__all__ = ['retain_freed_memory', 'route_warnings_to', 'run_node']
+__all__ = ['linger', 'retain_freed_memory', 'route_warnings_to', 'run_node']
 
 _LOG_THROTTLE_S = 5.0
+#: After a lifecycle shutdown, how long the node still answers (the transition's response).
+_FINALIZED_LINGER_S = 0.3
 
 
 # glibc mallopt parameters (malloc.h).
@@ -55,6 +58,13 @@ def route_warnings_to(logger):
     warnings.showwarning = show
 
 
+def linger(executor, seconds):
+    """Spin ``executor`` for ``seconds`` more (rclpy's answers on their way out)."""
+    deadline = time.monotonic() + seconds
+    while rclpy.ok() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
+
+
 class _Interrupts:
     """
     SIGINT without KeyboardInterrupt: the first asks for shutdown, the rest are ignored.
@@ -77,7 +87,8 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
     """
     Run a node until shutdown: the ``main()`` of the package's executables.
 
-    ``rclpy.init``, ``make_node()``, spin, then destroy and shut down. SIGINT
+    ``rclpy.init``, ``make_node()``, spin until a signal or the node's
+    lifecycle ``shutdown`` (``node.finalized``), then destroy and shut down. SIGINT
     never raises KeyboardInterrupt (see :class:`_Interrupts`); SIGTERM shuts
     down through rclpy. A ``ValueError`` from ``make_node`` is a configuration
     mistake: one line on stderr and exit code 1.
@@ -119,8 +130,10 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
         if rclpy.ok() and not interrupts.count:
             executor = SingleThreadedExecutor()
             executor.add_node(node)
-            while rclpy.ok() and not interrupts.count:
+            while rclpy.ok() and not interrupts.count and not node.finalized:
                 executor.spin_once(timeout_sec=0.5)
+            if node.finalized:
+                linger(executor, _FINALIZED_LINGER_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as exc:

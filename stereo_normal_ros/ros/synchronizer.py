@@ -133,6 +133,13 @@ class ExactTimeSynchronizer:
         self.counts['sets_completed'] += 1
         return frames
 
+    def restart(self):
+        """Give up every pending stamp and forget the stamps seen (time went back)."""
+        for older in list(self._pending):
+            self._give_up(older)
+        self._latest.clear()
+        self._last_completed = None
+
     def _keep_sorted(self, stamp):
         """Keep the pending stamps in increasing order after adding `stamp` at the end."""
         keys = list(self._pending)

@@ -20,7 +20,7 @@ import numpy as np
 
 from stereo_normal_ros.core.geometry import NormalStereoRig
 from stereo_normal_ros.ros.parameter_spec import check_ranges, ParameterSpec
-from stereo_normal_ros.ros.rig_config import frozen_vector, rig_cameras, RIG_PARAMETERS
+from stereo_normal_ros.ros.rig_config import AUTOSTART, frozen_vector, rig_cameras, RIG_PARAMETERS
 
 __all__ = ['NODE_NAME', 'NodeConfig', 'PARAMETERS', 'PairGeometry', 'build_pair',
            'config_from_parameters', 'principal_point', 'rig_cameras']
@@ -97,6 +97,7 @@ PARAMETERS = (
     _S('correction_source', 'string', 'marks',
        'observations of ~/correct_principal_points: marks (reference_observations), '
        'tracks (the drift window of keypoint_tracks) or both'),
+    AUTOSTART,
     _RIG['cameras.{camera}.position'],
     _S('cameras.{camera}.principal_point_override', 'double_array', [math.nan],
        'principal point of camera {camera} to use instead of camera info, [cx, cy] px; [] '

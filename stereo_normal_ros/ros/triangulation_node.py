@@ -8,6 +8,11 @@ Node ``stereo_normal_triangulation``. Subscribes ``<camera>/camera_info``
 ``keypoint_tracks`` and ``reference_observations`` (reliable); publishes
 ``points``, ``track_points`` and ``/diagnostics``; serves
 ``~/correct_principal_points`` and ``~/clear_observations`` (std_srvs/Trigger).
+A managed node (:class:`~stereo_normal_ros.ros.node_base.NodeShell`):
+``configure`` builds the handlers, publishers, subscriptions and services
+below; only while ``active`` are pairs, tracks and reference observations
+answered (camera info is taken whenever configured, so the rig stays
+current); the services answer "inactive" otherwise.
 
 This module is the ROS wiring only; the work is done by handlers without
 rclpy: :class:`~stereo_normal_ros.ros.pair_path.PairPath` (camera info, the
@@ -22,7 +27,7 @@ triangulation_config.PARAMETERS`; what both nodes share is
 :class:`~stereo_normal_ros.ros.node_base.NodeShell`.
 
 A new input topic goes here as one ``create_subscription`` in
-``TriangulationNode.__init__`` (its callback wrapped in ``reporter.guarded``)
+``TriangulationNode.configure`` (its callback wrapped in ``reporter.guarded``)
 plus one handler method taking the message, in the handler module that holds
 what the message changes (e.g. ``ros/pair_path.py`` for the pair's inputs).
 """
@@ -59,23 +64,29 @@ class TriangulationNode(NodeShell):
 
     def __init__(self, *, warm_up_kernel: bool = True, **kwargs: object) -> None:
         super().__init__(NODE_NAME, PARAMETERS, **kwargs)
-        values = self.parameter_values()
+        self._warm_up = warm_up_kernel
+        self.pairs = self.tracks = self.marks = self.correction = None
+        self.start()
+
+    def configure(self, values: dict) -> None:
+        """Build the handlers, publishers, subscriptions and services; raise to fail."""
         config = config_from_parameters(values)
+        track_config = track_config_from_parameters(values)
         reporter = self.reporter
-        depth = int(self.value('keypoint_qos_depth'))
+        depth = int(values['keypoint_qos_depth'])
         reliable = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
         # No QoS event handlers: each is a waitable the executor would poll on
         # every spin. A reliable reader that a best-effort writer cannot match is
         # found from the graph instead, once per diagnostics period.
         quiet_pub = PublisherEventCallbacks(use_default_callbacks=False)
         quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
-        self._points_pub = self.create_publisher(PointCloud2, 'points', reliable,
-                                                 event_callbacks=quiet_pub)
-        self._track_points_pub = self.create_publisher(PointCloud2, 'track_points', reliable,
-                                                       event_callbacks=quiet_pub)
+        self._points_pub = self.create_lifecycle_publisher(
+            PointCloud2, 'points', reliable, event_callbacks=quiet_pub)
+        self._track_points_pub = self.create_lifecycle_publisher(
+            PointCloud2, 'track_points', reliable, event_callbacks=quiet_pub)
 
-        self.pairs = PairPath(self.camera_names, config, track_config_from_parameters(values),
-                              reporter, self._points_pub.publish)
+        self.pairs = PairPath(self.camera_names, config, track_config, reporter,
+                              self._points_pub.publish)
         self.tracks = TrackHandler(self.camera_names, reporter.counts)
         self.marks = ReferenceMarks(
             self.camera_names, reporter, self.post,
@@ -96,11 +107,12 @@ class TriangulationNode(NodeShell):
         self._reliable_inputs = [
             self._keypoints_sub,
             self.create_subscription(
-                PointCloud2, 'keypoint_tracks', lambda msg: guarded(self._on_tracks, msg),
+                PointCloud2, 'keypoint_tracks',
+                lambda msg: self.active and guarded(self._on_tracks, msg),
                 reliable, event_callbacks=quiet),
             self.create_subscription(
                 PointCloud2, 'reference_observations',
-                lambda msg: guarded(self.marks.on_observations, msg),
+                lambda msg: self.active and guarded(self.marks.on_observations, msg),
                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
                 event_callbacks=quiet)]
         # The correction awaits its worker: in a group of its own, so that
@@ -108,14 +120,23 @@ class TriangulationNode(NodeShell):
         self.create_service(Trigger, '~/correct_principal_points', self._on_correct,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(Trigger, '~/clear_observations', self._on_clear)
-        self.accept_parameter_updates()
-        self.start_diagnostics(self._publish_diagnostics)
         if config.reference_observations_file:
             self.marks.load_at_start(config.reference_observations_file)
         reporter.info(f'triangulating {"/".join(config.triangulation_pair)} into '
                       f'{config.base_frame}; cameras: {", ".join(self.camera_names)}')
-        if warm_up_kernel:
+        if self._warm_up:
             self.warm_up_kernel()
+
+    def release(self) -> None:
+        """Stop the workers (the correction, a file's load) and drop the handlers."""
+        if self.correction is not None:
+            self.correction.cancel()
+            self.marks.cancel()
+        self.pairs = self.tracks = self.marks = self.correction = None
+
+    def clock_jumped_back(self) -> None:
+        """Empty the drift window: a looping bag would show the same tracks again."""
+        self.tracks.clear()
 
     @property
     def config(self) -> NodeConfig:
@@ -124,6 +145,9 @@ class TriangulationNode(NodeShell):
 
     def warm_up_kernel(self) -> None:
         """Compile the kernels, or load them from numba's cache, before the first pair."""
+        self._warm_up = True    # at every configure from now on (then from the cache)
+        if self.pairs is None:
+            return              # unconfigured: configure warms them up
         if NUMBA_UNAVAILABLE:
             # One line for both kernels: each falls back to its numpy reference.
             self.reporter.warn(NUMBA_UNAVAILABLE)
@@ -162,7 +186,7 @@ class TriangulationNode(NodeShell):
         if error:
             self.reporter.warn_throttled('tracks_rig', f'keypoint_tracks: {error}')
         if self.pairs.rebuild():
-            self._publish_diagnostics()
+            self.publish_diagnostics()
 
     # -- subscriptions ----------------------------------------------------
 
@@ -185,6 +209,8 @@ class TriangulationNode(NodeShell):
         at most ``keypoint_qos_depth`` per round, so the other callbacks
         still run between rounds.
         """
+        if not self.active:
+            return
         guarded, answer = self.reporter.guarded, self.pairs.on_keypoints
         guarded(answer, msg)
         subscription = self._keypoints_sub
@@ -209,12 +235,16 @@ class TriangulationNode(NodeShell):
 
     def _on_clear(self, request: Trigger.Request, response: Trigger.Response,
                   ) -> Trigger.Response:
+        if not self.active:
+            return self.inactive(response, 'clearing the observations')
         response.success = True
         response.message = self.correction.clear()
         return response
 
     async def _on_correct(self, request: Trigger.Request, response: Trigger.Response,
                           ) -> Trigger.Response:
+        if not self.active:
+            return self.inactive(response, 'a correction')
         if self.correction.running:
             response.success = False
             response.message = 'correction failed: a correction is already running'
@@ -269,14 +299,6 @@ class TriangulationNode(NodeShell):
         """Return the node's /diagnostics status."""
         return triangulation_report(self.pairs, self.marks, self.tracks, self.reporter.counts,
                                     self.unmatched_writers(), self.correction.running)
-
-    def _publish_diagnostics(self) -> None:
-        self.publish_report(self.report())
-
-    def shut_down(self) -> None:
-        """Stop the workers (the correction, a file's load)."""
-        self.correction.cancel()
-        self.marks.cancel()
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -124,7 +124,7 @@ def test_diagnostics_report_the_counts(pipeline):
     seen = []
     pipeline.client.create_subscription(DiagnosticArray, '/diagnostics', seen.append, 10)
     pipeline.send_images({'left': LEFT, 'right': RIGHT}, 20, encoding='mono8')
-    pipeline.matcher._publish_diagnostics()
+    pipeline.matcher.publish_diagnostics()
     assert pipeline.wait_for(lambda: any(
         s.name == NODE_NAME and any(v.key == 'frames_published' and v.value == '1'
                                     for v in s.values)

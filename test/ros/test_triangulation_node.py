@@ -199,7 +199,12 @@ def test_graph_shows_the_interface_like_ros2_topic_and_node_info(harness):
     [points_pub] = client.get_publishers_info_by_topic('/points')
     assert points_pub.node_name == NODE_NAME
     assert points_pub.qos_profile.reliability.name == 'RELIABLE'
+    # Services are discovered on their own schedule: wait for the last one created.
+    assert harness.wait_for(lambda: f'/{NODE_NAME}/clear_observations' in dict(
+        client.get_service_names_and_types_by_node(NODE_NAME, '/')))
     services = dict(client.get_service_names_and_types_by_node(NODE_NAME, '/'))
+    assert services[f'/{NODE_NAME}/change_state'] == ['lifecycle_msgs/srv/ChangeState']
+    assert services[f'/{NODE_NAME}/get_state'] == ['lifecycle_msgs/srv/GetState']
     assert services[f'/{NODE_NAME}/correct_principal_points'] == ['std_srvs/srv/Trigger']
     assert services[f'/{NODE_NAME}/clear_observations'] == ['std_srvs/srv/Trigger']
 
