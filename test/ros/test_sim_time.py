@@ -9,8 +9,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_harness import HANG_GUARD_S
 import numpy as np
 from pipeline_harness import header, Pipeline, rig_parameters
-from rosgraph_msgs.msg import Clock
 from ros_harness import Harness, keypoint_cloud, LEFT, pixels, RIGHT, scene
+from rosgraph_msgs.msg import Clock
 
 from stereo_normal_ros.ros.images import array_to_image
 from stereo_normal_ros.ros.triangulation_node import NODE_NAME
