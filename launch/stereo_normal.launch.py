@@ -1,6 +1,6 @@
 # SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
 # SPDX-License-Identifier: Apache-2.0
-"""Launch the normal-stereo triangulation node with a parameter file."""
+"""Launch the normal-stereo triangulation node (a managed node) with a parameter file."""
 
 import os
 
@@ -9,6 +9,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 
 
 def generate_launch_description():
@@ -19,11 +20,29 @@ def generate_launch_description():
         DeclareLaunchArgument(
             'params_file', default_value=default_params,
             description='YAML file with the node parameters (rig, limits, QoS)'),
+        DeclareLaunchArgument(
+            'namespace', default_value='',
+            description='namespace of the node (and of its relative topics)'),
+        DeclareLaunchArgument(
+            'use_sim_time', default_value='false',
+            description='true: run on the /clock topic (ros2 bag play --clock)'),
+        DeclareLaunchArgument(
+            'autostart', default_value='true',
+            description='true: configure and activate at start; false: stay unconfigured '
+                        'for a lifecycle manager (or ros2 lifecycle set)'),
+        DeclareLaunchArgument(
+            'log_level', default_value='info',
+            description='logging level (debug, info, warn, error, fatal)'),
         Node(
             package='stereo_normal_ros',
             executable='triangulation_node',
             name='stereo_normal_triangulation',
-            parameters=[LaunchConfiguration('params_file')],
+            namespace=LaunchConfiguration('namespace'),
+            parameters=[LaunchConfiguration('params_file'), {
+                'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'),
+                                               value_type=bool),
+                'autostart': ParameterValue(LaunchConfiguration('autostart'), value_type=bool)}],
+            ros_arguments=['--log-level', LaunchConfiguration('log_level')],
             output='screen',
         ),
     ])

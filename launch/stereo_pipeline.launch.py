@@ -1,6 +1,6 @@
 # SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
 # SPDX-License-Identifier: Apache-2.0
-"""Launch the keypoint matcher and the triangulation node from one parameter file."""
+"""Launch the keypoint matcher and the triangulation node (managed) from one parameter file."""
 
 import os
 
@@ -9,6 +9,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 
 
 def generate_launch_description():
@@ -17,9 +18,23 @@ def generate_launch_description():
         get_package_share_directory('stereo_normal_ros'), 'config', 'stereo_normal.yaml')
     params_file = LaunchConfiguration('params_file')
     cameras = ('left', 'right', 'top')
-    arguments = [DeclareLaunchArgument(
-        'params_file', default_value=default_params,
-        description='YAML file with the parameters of both nodes (rig, matcher, limits)')]
+    arguments = [
+        DeclareLaunchArgument(
+            'params_file', default_value=default_params,
+            description='YAML file with the parameters of both nodes (rig, matcher, limits)'),
+        DeclareLaunchArgument(
+            'namespace', default_value='',
+            description='namespace of both nodes (and of their relative topics)'),
+        DeclareLaunchArgument(
+            'use_sim_time', default_value='false',
+            description='true: both nodes run on the /clock topic (ros2 bag play --clock)'),
+        DeclareLaunchArgument(
+            'autostart', default_value='true',
+            description='true: both nodes configure and activate at start; false: they stay '
+                        'unconfigured for a lifecycle manager (or ros2 lifecycle set)'),
+        DeclareLaunchArgument(
+            'log_level', default_value='info',
+            description='logging level of both nodes (debug, info, warn, error, fatal)')]
     for camera in cameras:
         arguments += [
             DeclareLaunchArgument(
@@ -30,22 +45,32 @@ def generate_launch_description():
                 description=f'camera info topic of camera {camera}')]
     info_remappings = [(f'{camera}/camera_info', LaunchConfiguration(f'{camera}_camera_info'))
                        for camera in cameras]
+    # What both nodes take besides the parameter file.
+    lifecycle = {
+        'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'), value_type=bool),
+        'autostart': ParameterValue(LaunchConfiguration('autostart'), value_type=bool)}
+    namespace = LaunchConfiguration('namespace')
+    ros_arguments = ['--log-level', LaunchConfiguration('log_level')]
     return LaunchDescription(arguments + [
         Node(
             package='stereo_normal_ros',
             executable='stereo_matcher_node',
             name='stereo_keypoint_matcher',
-            parameters=[params_file],
+            namespace=namespace,
+            parameters=[params_file, lifecycle],
             remappings=[(f'{camera}/image_rect', LaunchConfiguration(f'{camera}_image'))
                         for camera in cameras] + info_remappings,
+            ros_arguments=ros_arguments,
             output='screen',
         ),
         Node(
             package='stereo_normal_ros',
             executable='triangulation_node',
             name='stereo_normal_triangulation',
-            parameters=[params_file],
+            namespace=namespace,
+            parameters=[params_file, lifecycle],
             remappings=info_remappings,
+            ros_arguments=ros_arguments,
             output='screen',
         ),
     ])

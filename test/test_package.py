@@ -269,6 +269,30 @@ def test_the_colcon_installed_matcher_runs_on_the_shipped_parameters(colcon_inst
     assert 'shutting down; counts' in output
 
 
+#: The arguments both launch files take first, as a rover stack's launch does.
+LIFECYCLE_ARGUMENTS = ['params_file', 'namespace', 'use_sim_time', 'autostart', 'log_level']
+
+
+def _argument_defaults(path):
+    """Return {argument: default} of a launch file's literal-named arguments."""
+    defaults = {}
+    for call in ast.walk(ast.parse(path.read_text())):
+        if isinstance(call, ast.Call) and getattr(call.func, 'id', None) == \
+                'DeclareLaunchArgument' and isinstance(call.args[0], ast.Constant):
+            keywords = {k.arg: k.value for k in call.keywords}
+            defaults[call.args[0].value] = ast.unparse(keywords['default_value'])
+    return defaults
+
+
+def test_both_launch_files_take_the_lifecycle_arguments_with_the_same_defaults():
+    single, pipeline = (_argument_defaults(p) for p in (LAUNCH_FILE, PIPELINE_LAUNCH_FILE))
+    assert list(single) == LIFECYCLE_ARGUMENTS
+    assert list(pipeline)[:5] == LIFECYCLE_ARGUMENTS
+    assert {k: pipeline[k] for k in LIFECYCLE_ARGUMENTS} == single
+    assert single['autostart'] == "'true'" and single['use_sim_time'] == "'false'"
+    assert single['namespace'] == "''" and single['log_level'] == "'info'"
+
+
 def test_launch_file_has_the_canonical_jazzy_form():
     tree = ast.parse(LAUNCH_FILE.read_text())
     imports = {(node.module, alias.name) for node in ast.walk(tree)
@@ -289,15 +313,24 @@ def test_launch_file_has_the_canonical_jazzy_form():
     assert ast.literal_eval(node['executable']) == 'triangulation_node'
     assert ast.literal_eval(node['name']) == 'stereo_normal_triangulation'
     parameters = node['parameters']
-    assert isinstance(parameters, ast.List) and len(parameters.elts) == 1
+    assert isinstance(parameters, ast.List) and len(parameters.elts) == 2
     substitution = parameters.elts[0]
     assert substitution.func.id == 'LaunchConfiguration'
     assert ast.literal_eval(substitution.args[0]) == 'params_file'
+    # Then the lifecycle's and the clock's, typed as the node declares them.
+    overrides = parameters.elts[1]
+    assert [ast.literal_eval(k) for k in overrides.keys] == ['use_sim_time', 'autostart']
+    for key, value in zip(overrides.keys, overrides.values):
+        assert ast.unparse(value) == (f"ParameterValue(LaunchConfiguration({ast.unparse(key)}), "
+                                      "value_type=bool)")
+    assert ast.unparse(node['namespace']) == "LaunchConfiguration('namespace')"
+    assert ast.unparse(node['ros_arguments']) == \
+        "['--log-level', LaunchConfiguration('log_level')]"
     declared = [c for c in calls if getattr(c.func, 'id', None) == 'DeclareLaunchArgument']
-    assert [ast.literal_eval(c.args[0]) for c in declared] == ['params_file']
+    assert [ast.literal_eval(c.args[0]) for c in declared] == LIFECYCLE_ARGUMENTS
     # The executable it names is the one setup.py installs.
     setup = (PACKAGE_ROOT / 'setup.py').read_text()
-    assert "'triangulation_node = stereo_normal_ros.ros.triangulation_node:main'" in setup
+    assert "'triangulation_node = stereo_normal_ros.ros.executables:triangulation_node'" in setup
 
 
 def test_default_config_is_a_parameter_file_for_the_node():
@@ -339,9 +372,18 @@ def test_pipeline_launch_file_starts_both_nodes_from_one_parameter_file():
               and ast.unparse(name.value) == "LaunchConfiguration('params_file')"]
     assert len(params) == 1
     for node in nodes:
-        assert ast.unparse(node['parameters']) == '[params_file]'
-    # Arguments: the parameter file, and an image and a camera-info topic per camera.
-    assert declared == ["'params_file'", "f'{camera}_image'", "f'{camera}_camera_info'"]
+        assert ast.unparse(node['parameters']) == '[params_file, lifecycle]'
+        assert ast.unparse(node['namespace']) == 'namespace'
+        assert ast.unparse(node['ros_arguments']) == 'ros_arguments'
+    [lifecycle] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
+                   and ast.unparse(n.targets[0]) == 'lifecycle']
+    assert "'autostart': ParameterValue(LaunchConfiguration('autostart'), value_type=bool)" in \
+        lifecycle
+    assert "'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'), " \
+        "value_type=bool)" in lifecycle
+    # Arguments: the lifecycle's, and an image and a camera-info topic per camera.
+    assert declared == [f"'{name}'" for name in LIFECYCLE_ARGUMENTS] + [
+        "f'{camera}_image'", "f'{camera}_camera_info'"]
     cameras = [ast.literal_eval(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
                and ast.unparse(n.targets[0]) == 'cameras']
     assert cameras == [('left', 'right', 'top')]
@@ -353,4 +395,5 @@ def test_pipeline_launch_file_starts_both_nodes_from_one_parameter_file():
               and ast.unparse(n.targets[0]) == 'info_remappings']
     assert "(f'{camera}/camera_info', LaunchConfiguration(f'{camera}_camera_info'))" in info
     setup = (PACKAGE_ROOT / 'setup.py').read_text()
-    assert "'stereo_matcher_node = stereo_normal_ros.ros.matcher_node:main'" in setup
+    assert "'stereo_matcher_node = stereo_normal_ros.ros.executables:stereo_matcher_node'" in \
+        setup

@@ -152,9 +152,18 @@ class NodeShell(LifecycleNodeMixin, Node):
             self.reporter.info('autostart is false: unconfigured, waiting for a lifecycle '
                                'manager (or ros2 lifecycle set)')
             return
-        if self.trigger_configure() != _SUCCESS:
+        try:
+            configured = self.trigger_configure() == _SUCCESS
+            if configured:
+                self.trigger_activate()
+        except Exception:   # noqa: B902 - re-raised unless a signal caused it
+            # A signal shuts the context down at once, and the transition's
+            # event cannot be published: the shutdown the user asked for.
+            if self.context.ok():
+                raise
+            return
+        if not configured and self.context.ok():
             raise ValueError(self.configure_error)
-        self.trigger_activate()
 
     # -- what a shell says (its lifecycle hooks) --------------------------
 
@@ -238,7 +247,8 @@ class NodeShell(LifecycleNodeMixin, Node):
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Release everything after a transition raised; back to unconfigured."""
-        self.reporter.error(f'a transition from {state.label} failed; releasing everything')
+        if self.context.ok():   # else a signal shut the context down meanwhile
+            self.reporter.error(f'a transition from {state.label} failed; releasing everything')
         if self.active:
             self._deactivate()
             super().on_deactivate(state)
