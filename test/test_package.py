@@ -321,8 +321,8 @@ def test_launch_file_has_the_canonical_jazzy_form():
     overrides = parameters.elts[1]
     assert [ast.literal_eval(k) for k in overrides.keys] == ['use_sim_time', 'autostart']
     for key, value in zip(overrides.keys, overrides.values):
-        assert ast.unparse(value) == (f"ParameterValue(LaunchConfiguration({ast.unparse(key)}), "
-                                      "value_type=bool)")
+        expected = 'ParameterValue(LaunchConfiguration(%s), value_type=bool)' % ast.unparse(key)
+        assert ast.unparse(value) == expected
     assert ast.unparse(node['namespace']) == "LaunchConfiguration('namespace')"
     assert ast.unparse(node['ros_arguments']) == \
         "['--log-level', LaunchConfiguration('log_level')]"
@@ -379,8 +379,8 @@ def test_pipeline_launch_file_starts_both_nodes_from_one_parameter_file():
                    and ast.unparse(n.targets[0]) == 'lifecycle']
     assert "'autostart': ParameterValue(LaunchConfiguration('autostart'), value_type=bool)" in \
         lifecycle
-    assert "'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'), " \
-        "value_type=bool)" in lifecycle
+    assert ("'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'), "
+            'value_type=bool)') in lifecycle
     # Arguments: the lifecycle's, and an image and a camera-info topic per camera.
     assert declared == [f"'{name}'" for name in LIFECYCLE_ARGUMENTS] + [
         "f'{camera}_image'", "f'{camera}_camera_info'"]

@@ -302,13 +302,13 @@ class NodeShell(LifecycleNodeMixin, Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_clock_jump(self, jump: TimeJump) -> None:
-        """Count and log a clock that went back (a bag that loops); reset what it held."""
+        """Reset what the old time held, then count and log the jump (a bag that loops)."""
+        if self.configured:
+            self.reporter.guarded(self.clock_jumped_back)
         self.reporter.counts['clock_jumps_back'] += 1
         self.reporter.warn(
             f'the clock jumped back by {-jump.delta.nanoseconds * 1e-9:.3f} s (a bag '
             f'replayed again?): starting afresh (jump {self.reporter.counts["clock_jumps_back"]})')
-        if self.configured:
-            self.reporter.guarded(self.clock_jumped_back)
 
     def _look_for_clock(self) -> None:
         if self.get_clock().now().nanoseconds == 0:

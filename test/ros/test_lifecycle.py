@@ -2,6 +2,7 @@
 # SPDX-License-Identifier: Apache-2.0
 """Both nodes as managed nodes, driven through lifecycle_msgs services over real rclpy."""
 
+import contextlib
 import threading
 
 import cv2
@@ -32,12 +33,13 @@ PRIMARY_STATES = {'unconfigured', 'inactive', 'active', 'finalized'}
 
 
 class Traffic:
-    """Publish a message every ``period_s`` from a thread, with stamps 1, 2, 3 ..."""
+    """Publish a message every ``period_s`` from a thread, stamps ``step`` apart (ns)."""
 
-    def __init__(self, publish, period_s=0.02):
+    def __init__(self, publish, period_s=0.02, step=1):
         self.sent = 0
         self._publish = publish
         self._period = period_s
+        self._step = step
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -46,13 +48,19 @@ class Traffic:
     def _run(self):
         while not self._stop.wait(self._period):
             with self._lock:
-                self.sent += 1
+                self.sent += self._step
                 self._publish(self.sent)
 
     def mark(self):
         """Return the stamp of the last message sent."""
         with self._lock:
             return self.sent
+
+    @contextlib.contextmanager
+    def paused(self):
+        """Send nothing inside the block; yield the stamp of the last message sent."""
+        with self._lock:
+            yield self.sent
 
     def stop(self):
         """Stop sending."""
@@ -76,13 +84,15 @@ def _set_parameters(spun, client_node, node_name, values):
     return future.result().results
 
 
-def _run_cycle(spun, lifecycle, received, traffic, ready_again):
+def _run_cycle(spun, lifecycle, received, traffic, ready_again, bad_message):
     """
     Take a node through the whole cycle while ``traffic`` flows; check the outputs.
 
     ``received()`` returns the outputs so far; ``ready_again()`` makes the
-    node ready after a configure (camera info) and returns whether it is.
-    Returns the first outputs of the first and of the last active period.
+    node ready after a configure (camera info) and returns whether it is;
+    ``bad_message()`` sends the node a bad message and returns once it is
+    dropped (never an error transition). Returns the first output of each
+    active period.
     """
     inactive_stamps = []
     first_outputs = []
@@ -94,6 +104,7 @@ def _run_cycle(spun, lifecycle, received, traffic, ready_again):
         stamp = traffic.mark()
         assert answered_after(stamp)
         first_outputs.append(next(m for m in received() if _stamp(m) > stamp))
+        bad_message()
 
     def inactive_period(state):
         assert lifecycle.state() == state
@@ -138,21 +149,20 @@ def test_the_triangulation_node_goes_through_every_transition_with_traffic_flowi
         lifecycle = LifecycleClient(harness.client, TRIANGULATION, harness.wait_for)
         traffic = Traffic(lambda k: harness.pairs_pub.publish(
             keypoint_cloud(uv_left, uv_right, stamp_ns=k)))
-        garbage = harness.pairs_pub
 
-        def ready_again():
-            # The rig comes from camera info after every configure; then a bad
-            # cloud, which is dropped and never an error transition.
-            ok = harness.send_camera_info()
-            garbage.publish(b'\x00\x01\x00\x00' + bytes(range(7, 40)))
-            return ok
+        def bad_message():
+            before = harness.node.counts().get('dropped.undecodable', 0)
+            harness.pairs_pub.publish(b'\x00\x01\x00\x00' + bytes(range(7, 40)))
+            assert harness.wait_for(lambda: harness.node.counts().get(
+                'dropped.undecodable', 0) > before, HANG_GUARD_S)
 
         def received():
             with harness._lock:
                 return list(harness.received)
 
         try:
-            outputs = _run_cycle(harness, lifecycle, received, traffic, ready_again)
+            outputs = _run_cycle(harness, lifecycle, received, traffic,
+                                 harness.send_camera_info, bad_message)
         finally:
             traffic.stop()
         points = [np.frombuffer(m.data, dtype=np.float32).reshape(-1, 5)[:, :3]
@@ -160,7 +170,7 @@ def test_the_triangulation_node_goes_through_every_transition_with_traffic_flowi
         np.testing.assert_allclose(points[0], truth, rtol=2e-5, atol=2e-4)
         for other in points[1:]:
             np.testing.assert_array_equal(other, points[0])
-        assert harness.node.counts()['dropped.undecodable'] >= 1
+        assert harness.node.counts()['dropped.undecodable'] == 3
     finally:
         harness.close()
 
@@ -230,22 +240,29 @@ def test_the_matcher_goes_through_every_transition_with_traffic_flowing():
         def send(stamp):
             for name, msg in _images(stamp).items():
                 pipeline.image_pubs[name].publish(msg)
-        traffic = Traffic(send, period_s=0.05)
+        traffic = Traffic(send, period_s=0.05, step=1000)
 
         def received():
             with pipeline._lock:
                 return list(pipeline.received['keypoint_pairs'])
 
-        def ready_again():
-            # A frame with a broken image: dropped, never an error transition.
-            broken = _images(10 ** 12)
-            broken['left'].data = broken['left'].data[:-7]
-            for name, msg in broken.items():
-                pipeline.image_pubs[name].publish(msg)
-            return True
+        def bad_message():
+            # A broken image: dropped, never an error transition.
+            def dropped():
+                return sum(v for k, v in pipeline.matcher.counts().items()
+                           if k.startswith('dropped.'))
+            before = dropped()
+            with traffic.paused() as last:
+                # Between two frames of the traffic, so that it does not disturb it.
+                frame = _images(last + 500)
+                frame['left'].data = frame['left'].data[:-7]
+                for name, msg in frame.items():
+                    pipeline.image_pubs[name].publish(msg)
+                assert pipeline.wait_for(lambda: dropped() > before, HANG_GUARD_S)
 
         try:
-            outputs = _run_cycle(pipeline, lifecycle, received, traffic, ready_again)
+            outputs = _run_cycle(pipeline, lifecycle, received, traffic, lambda: True,
+                                 bad_message)
         finally:
             traffic.stop()
         assert len(outputs) == 3
