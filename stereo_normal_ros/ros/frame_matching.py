@@ -153,6 +153,10 @@ class FrameMatcher:
         self.worker.close()
         self._pool.shutdown(wait=True)
 
+    def restart_sync(self) -> None:
+        """Give up every incomplete frame set (the clock went back): start afresh."""
+        self.sync.restart()
+
     # -- inputs -----------------------------------------------------------
 
     def on_camera_info(self, msg: Any, camera: str) -> None:

@@ -138,6 +138,13 @@ class ExactTimeSynchronizer:
         self.counts['sets_completed'] += 1
         return frames
 
+    def restart(self):
+        """Give up every pending stamp and forget the stamps seen (time went back)."""
+        for older in list(self._pending):
+            self._give_up(older)
+        self._latest.clear()
+        self._last_completed = None
+
     def _keep_sorted(self, stamp):
         """Keep the pending stamps in increasing order after adding `stamp` at the end."""
         keys = list(self._pending)
@@ -211,6 +218,15 @@ class ApproximateTimeSynchronizer:
     def unmatched(self):
         """Return the number of frames given up without their partners, all cameras."""
         return sum(v for k, v in self.counts.items() if k.startswith('unmatched.'))
+
+    def restart(self):
+        """Give up every waiting frame; forget the stamps and intervals seen (time went back)."""
+        for name, queue in self._queues.items():
+            if queue:
+                self.counts[f'unmatched.{name}'] += len(queue)
+            queue.clear()
+            self._intervals[name].clear()
+        self.last_stamps.clear()
 
     def add(self, name, stamp, frame):
         """

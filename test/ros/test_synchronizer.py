@@ -114,3 +114,14 @@ def test_approximate_starts_afresh_when_time_goes_back():
     assert sync.add('left', 10, 'b') == [] and sync.counts['time_jumps'] == 1
     [(frames, difference)] = sync.add('right', 12, 'c')
     assert frames == {'left': 'b', 'right': 'c'} and difference == 2
+
+
+def test_approximate_restart_gives_up_what_waits_and_pairs_afresh():
+    from stereo_normal_ros.ros.synchronizer import ApproximateTimeSynchronizer
+    sync = ApproximateTimeSynchronizer(['left', 'right'], 'left', 5 * 10 ** 6)
+    assert sync.add('left', 10 ** 9, 'waits') == []
+    sync.restart()      # the clock went back (a looping bag)
+    assert sync.pending == 0 and sync.counts['unmatched.left'] == 1
+    sync.add('left', 10, 'a')
+    [(frames, difference)] = sync.add('right', 12, 'b')
+    assert frames == {'left': 'a', 'right': 'b'} and difference == 2
