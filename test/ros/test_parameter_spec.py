@@ -85,11 +85,16 @@ def test_the_matcher_specs_have_matcher_config_defaults_and_its_ranges():
         # The ends are accepted by MatcherConfig, a step beyond them is not (the
         # disparities only at the end that leaves min below max).
         ends = {'min_disparity_px': ((spec.low, -1),), 'max_disparity_px': ((spec.high, 1),)}
+        # The row search's step may not exceed the patch radius: each end of
+        # one is tried with the other where it allows every value.
+        companion = {'search_step_px': {'patch_radius_px': specs['patch_radius_px'].high},
+                     'patch_radius_px': {'search_step_px': specs['search_step_px'].low}}
+        others = companion.get(field.name, {})
         for end, beyond in ends.get(field.name, ((spec.low, -1), (spec.high, 1))):
-            MatcherConfig(**{field.name: end})
+            MatcherConfig(**{field.name: end}, **others)
             outside = end + beyond * (1 if spec.kind == 'integer' else max(abs(end) * 1e-3, 1e-3))
             with pytest.raises(ValueError, match=field.name):
-                MatcherConfig(**{field.name: outside})
+                MatcherConfig(**{field.name: outside}, **others)
             with pytest.raises(ValueError, match=field.name):
                 check_ranges(specs.values(), {field.name: outside})
 
