@@ -40,7 +40,7 @@ from typing import Optional, Tuple
 
 import cv2
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, DTypeLike
 
 __all__ = [
     'NormalStereoRig',
@@ -168,8 +168,10 @@ class NormalStereoRig:
     epipolar_direction: np.ndarray
 
     @classmethod
-    def from_geometry(cls, center_1, center_2, optical_axis, image_x_axis, focal_length,
-                      *, tolerance=DEFAULT_ORTHOGONALITY_TOLERANCE):
+    def from_geometry(cls, center_1: ArrayLike, center_2: ArrayLike, optical_axis: ArrayLike,
+                      image_x_axis: ArrayLike, focal_length: float, *,
+                      tolerance: float = DEFAULT_ORTHOGONALITY_TOLERANCE
+                      ) -> 'NormalStereoRig':
         """
         Validate a normal stereo rig and build its constants.
 
@@ -251,7 +253,7 @@ class NormalStereoRig:
         return cls(focal_length=d, baseline=length, **arrays)
 
     @property
-    def epipolar_normal(self):
+    def epipolar_normal(self) -> np.ndarray:
         """Return the unit image direction across the base, ``e⊥`` (shape (2,))."""
         e = self.epipolar_direction
         return np.array([-e[1], e[0]])
@@ -481,8 +483,9 @@ def adjacent_columns(uv_1: np.ndarray, uv_2: np.ndarray) -> Optional[np.ndarray]
         uv_1, shape=(uv_1.shape[0], 4), strides=(uv_1.strides[0], item), writeable=False)
 
 
-def solution18(rig, uv_1, uv_2, *, principal_point_1=_ZERO2, principal_point_2=_ZERO2,
-               dtype=np.float64, out=None):
+def solution18(rig: NormalStereoRig, uv_1: ArrayLike, uv_2: ArrayLike, *,
+               principal_point_1: ArrayLike = _ZERO2, principal_point_2: ArrayLike = _ZERO2,
+               dtype: DTypeLike = np.float64, out: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Triangulate pairs by the paper's solution (18) with ``δ = |p1 - p2|``.
 
@@ -513,16 +516,18 @@ def solution18(rig, uv_1, uv_2, *, principal_point_1=_ZERO2, principal_point_2=_
         The points in the base frame.
 
     """
-    uv_1, uv_2 = _check_pair(uv_1, uv_2)
+    uv_1_px, uv_2_px = _check_pair(uv_1, uv_2)
     centres = pair_principal_points(principal_point_1, principal_point_2)
-    points = _output(out, uv_1.shape[0], dtype, 'out', 3)
-    _run_blocks(rig, uv_1, uv_2, points, None, None, False, centres)
+    points = _output(out, uv_1_px.shape[0], dtype, 'out', 3)
+    _run_blocks(rig, uv_1_px, uv_2_px, points, None, None, False, centres)
     return points
 
 
-def triangulate(rig, uv_1, uv_2, *, signed=True, principal_point_1=_ZERO2,
-                principal_point_2=_ZERO2, dtype=np.float64, out=None, disparity_out=None,
-                epipolar_error_out=None):
+def triangulate(rig: NormalStereoRig, uv_1: ArrayLike, uv_2: ArrayLike, *, signed: bool = True,
+                principal_point_1: ArrayLike = _ZERO2, principal_point_2: ArrayLike = _ZERO2,
+                dtype: DTypeLike = np.float64, out: Optional[np.ndarray] = None,
+                disparity_out: Optional[np.ndarray] = None,
+                epipolar_error_out: Optional[np.ndarray] = None) -> StereoTriangulation:
     """
     Triangulate pairs by (18), with disparity, epipolar error and validity.
 
@@ -555,13 +560,13 @@ def triangulate(rig, uv_1, uv_2, *, signed=True, principal_point_1=_ZERO2,
         Points (NaN rows where not valid), disparity, epipolar error, valid.
 
     """
-    uv_1, uv_2 = _check_pair(uv_1, uv_2)
+    uv_1_px, uv_2_px = _check_pair(uv_1, uv_2)
     centres = pair_principal_points(principal_point_1, principal_point_2)
-    n = uv_1.shape[0]
+    n = uv_1_px.shape[0]
     points = _output(out, n, dtype, 'out', 3)
     disparity = _output(disparity_out, n, np.float64, 'disparity_out', 0)
     epipolar_error = _output(epipolar_error_out, n, np.float64, 'epipolar_error_out', 0)
-    _run_blocks(rig, uv_1, uv_2, points, disparity, epipolar_error, signed, centres)
+    _run_blocks(rig, uv_1_px, uv_2_px, points, disparity, epipolar_error, signed, centres)
     # A pair is valid when 0 < δ < inf and ε is finite: then all four inputs
     # were finite (e, e⊥ span the image plane) and the point is in front.
     valid = disparity > 0.0
@@ -573,7 +578,7 @@ def triangulate(rig, uv_1, uv_2, *, signed=True, principal_point_1=_ZERO2,
                                epipolar_error=epipolar_error, valid=valid)
 
 
-def project(rig, points, *, camera=1):
+def project(rig: NormalStereoRig, points: ArrayLike, *, camera: int = 1) -> np.ndarray:
     """
     Project base-frame points into camera 1 or 2 (the forward model).
 
@@ -617,7 +622,8 @@ def project(rig, points, *, camera=1):
     return rig.focal_length * (rel @ rig.image_from_base.T) / depth[:, None]
 
 
-def triangulate_photogrammetric(center_1, baseline, focal_length, uv_1, uv_2):
+def triangulate_photogrammetric(center_1: ArrayLike, baseline: float, focal_length: float,
+                                uv_1: ArrayLike, uv_2: ArrayLike) -> np.ndarray:
     """
     Triangulate by the classical photogrammetric formula (the baseline).
 
@@ -648,13 +654,13 @@ def triangulate_photogrammetric(center_1, baseline, focal_length, uv_1, uv_2):
 
     """
     k1 = _vector3(center_1, 'center_1')
-    uv_1, uv_2 = _check_pair(uv_1, uv_2)
-    uv_1 = uv_1.astype(np.float64, copy=False)
-    uv_2 = uv_2.astype(np.float64, copy=False)
+    uv_1_px, uv_2_px = _check_pair(uv_1, uv_2)
+    uv_1_px = uv_1_px.astype(np.float64, copy=False)
+    uv_2_px = uv_2_px.astype(np.float64, copy=False)
     with np.errstate(divide='ignore', invalid='ignore'):
-        m = float(baseline) / (uv_1[:, 0] - uv_2[:, 0])
-    out = np.empty((uv_1.shape[0], 3))
-    out[:, 0] = k1[0] + m * uv_1[:, 0]
-    out[:, 1] = k1[1] - m * uv_1[:, 1]
+        m = float(baseline) / (uv_1_px[:, 0] - uv_2_px[:, 0])
+    out = np.empty((uv_1_px.shape[0], 3))
+    out[:, 0] = k1[0] + m * uv_1_px[:, 0]
+    out[:, 1] = k1[1] - m * uv_1_px[:, 1]
     out[:, 2] = k1[2] - m * float(focal_length)
     return out

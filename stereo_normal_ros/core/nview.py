@@ -40,10 +40,10 @@ from dataclasses import dataclass
 import functools
 import math
 import threading
-from typing import Optional
+from typing import Optional, Sequence, Tuple, Union
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, DTypeLike
 
 from stereo_normal_ros.core.geometry import (
     DEFAULT_ORTHOGONALITY_TOLERANCE, NormalStereoRig, unit_vector3)
@@ -118,8 +118,10 @@ class NormalRig:
     axial_offsets: np.ndarray
 
     @classmethod
-    def from_geometry(cls, centers, optical_axis, image_x_axis, focal_length, *,
-                      camera_names=None, tolerance=DEFAULT_ORTHOGONALITY_TOLERANCE):
+    def from_geometry(cls, centers: ArrayLike, optical_axis: ArrayLike,
+                      image_x_axis: ArrayLike, focal_length: float, *,
+                      camera_names: Optional[Sequence[str]] = None,
+                      tolerance: float = DEFAULT_ORTHOGONALITY_TOLERANCE) -> 'NormalRig':
         """
         Validate a normal rig of two or more cameras and build its constants.
 
@@ -208,11 +210,11 @@ class NormalRig:
             layout=_frozen(relative @ m.T), axial_offsets=_frozen(axial))
 
     @property
-    def camera_count(self):
+    def camera_count(self) -> int:
         """Return n, the number of cameras."""
         return len(self.camera_names)
 
-    def index(self, name):
+    def index(self, name: str) -> int:
         """
         Return the index of the camera called `name`.
 
@@ -228,7 +230,7 @@ class NormalRig:
             raise ValueError(f'no camera {name!r} in the rig {list(self.camera_names)}') \
                 from None
 
-    def pair(self, first, second):
+    def pair(self, first: Union[str, int], second: Union[str, int]) -> NormalStereoRig:
         """
         Return the normal stereo rig of two of the cameras (for solution (18)).
 
@@ -346,7 +348,7 @@ def _output(out, shape, dtype, name):
     return out
 
 
-def design_matrix(layout, seen):
+def design_matrix(layout: np.ndarray, seen: ArrayLike) -> np.ndarray:
     """Return the (2v, 3) design matrix of the seen cameras, unknowns (a, c_x, c_y)."""
     rows = []
     for k in np.flatnonzero(seen):
@@ -468,9 +470,13 @@ def _covariance_into(out, relative, inverse_a, spread, views, axis, variance):
         out[:, column] = scale * (relative[:, i] * relative[:, j] / spread + plane)
 
 
-def triangulate_tracks(rig, tracks, *, principal_points=None, pixel_noise_px=None,
-                       dtype=np.float64, out=None, views_out=None, residual_out=None,
-                       depth_out=None, covariance_out=None):
+def triangulate_tracks(rig: NormalRig, tracks: ArrayLike, *,
+                       principal_points: Optional[ArrayLike] = None,
+                       pixel_noise_px: Optional[float] = None, dtype: DTypeLike = np.float64,
+                       out: Optional[np.ndarray] = None, views_out: Optional[np.ndarray] = None,
+                       residual_out: Optional[np.ndarray] = None,
+                       depth_out: Optional[np.ndarray] = None,
+                       covariance_out: Optional[np.ndarray] = None) -> TrackTriangulation:
     """
     Triangulate feature tracks over the cameras of a normal rig.
 
@@ -514,15 +520,16 @@ def triangulate_tracks(rig, tracks, *, principal_points=None, pixel_noise_px=Non
         without a finite, non-negative ``pixel_noise_px``.
 
     """
-    tracks = _tracks_array(rig, tracks)
+    tracks_px = _tracks_array(rig, tracks)
     pp = rig_principal_points(rig, principal_points)
-    count, n = tracks.shape[0], rig.camera_count
+    count, n = tracks_px.shape[0], rig.camera_count
     points = _output(out, (count, 3), dtype, 'out')
     views = _output(views_out, (count,), np.int32, 'views_out')
     residual = _output(residual_out, (count,), np.float64, 'residual_out')
     depth = _output(depth_out, (count,), np.float64, 'depth_out')
     want_covariance = covariance_out is not None or pixel_noise_px is not None
-    covariance, sigma = None, math.nan
+    covariance: Optional[np.ndarray] = None
+    sigma = math.nan
     if want_covariance:
         sigma = _pixel_noise(pixel_noise_px, ' for a covariance')
         covariance = _output(covariance_out, (count, 6), np.float64, 'covariance_out')
@@ -531,7 +538,7 @@ def triangulate_tracks(rig, tracks, *, principal_points=None, pixel_noise_px=Non
     block = _block_size(n)
     x, h, inverse, square = _scratch(n, block)
     spread_all = float(np.einsum('kc,kc->', rig.layout, rig.layout))
-    flat = tracks.reshape(count, 2 * n) if count else tracks.reshape(0, 2 * n)
+    flat = tracks_px.reshape(count, 2 * n) if count else tracks_px.reshape(0, 2 * n)
     d = rig.focal_length
     # a = 0 (parallel rays), inf - inf, NaN: invalid rows, no warnings.
     with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
@@ -554,7 +561,7 @@ def triangulate_tracks(rig, tracks, *, principal_points=None, pixel_noise_px=Non
             np.greater(a, 0.0, out=ok)
             ok &= a < np.inf
             ok &= ss < np.inf
-            if want_covariance:
+            if covariance is not None:
                 relative = np.empty((k, 3))
                 for column in range(3):
                     relative[:, column] = hk[column] * inv - rig.centroid[column]
@@ -563,18 +570,19 @@ def triangulate_tracks(rig, tracks, *, principal_points=None, pixel_noise_px=Non
             if not np.isfinite(hk[2 * n + 1]).all():
                 # Some camera did not see some track: masked sums for those rows.
                 rows = start + np.flatnonzero(~np.isfinite(hk[2 * n + 1]))
-                _solve_rows(rig, tracks, pp, rows, (points, views, residual, depth, valid,
-                                                    covariance), sigma)
+                _solve_rows(rig, tracks_px, pp, rows,
+                            (points, views, residual, depth, valid, covariance), sigma)
     if not valid.all():
         bad = ~valid
         points[bad] = np.nan
-        if want_covariance:
+        if covariance is not None:
             covariance[bad] = np.nan
     return TrackTriangulation(points=points, views=views, residual=residual, depth=depth,
                               valid=valid, covariance=covariance)
 
 
-def pair_covariance(rig, points, disparity, pixel_noise_px, *, out=None):
+def pair_covariance(rig: NormalStereoRig, points: ArrayLike, disparity: ArrayLike,
+                    pixel_noise_px: float, *, out: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Return the first-order covariance of points triangulated by signed (18).
 
@@ -620,7 +628,8 @@ def pair_covariance(rig, points, disparity, pixel_noise_px, *, out=None):
     return result
 
 
-def track_covariance(rig, points, seen, pixel_noise_px, *, out=None):
+def track_covariance(rig: NormalRig, points: ArrayLike, seen: ArrayLike, pixel_noise_px: float,
+                     *, out: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Return the first-order covariance of track points from where they are.
 
@@ -677,7 +686,8 @@ def track_covariance(rig, points, seen, pixel_noise_px, *, out=None):
     return result
 
 
-def project_tracks(rig, points, *, principal_points=None):
+def project_tracks(rig: NormalRig, points: ArrayLike, *,
+                   principal_points: Optional[ArrayLike] = None) -> np.ndarray:
     """
     Project base-frame points into every camera of the rig (the forward model).
 
@@ -714,7 +724,9 @@ def project_tracks(rig, points, *, principal_points=None):
     return image + rig_principal_points(rig, principal_points)
 
 
-def track_residuals(rig, tracks, *, principal_points=None):
+def track_residuals(rig: NormalRig, tracks: ArrayLike, *,
+                    principal_points: Optional[ArrayLike] = None
+                    ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Return each track's residual vectors, camera by camera.
 
@@ -737,8 +749,8 @@ def track_residuals(rig, tracks, *, principal_points=None):
         As ``TrackTriangulation.valid``.
 
     """
-    tracks = _tracks_array(rig, tracks)
-    q = np.asarray(tracks, dtype=np.float64) - rig_principal_points(rig, principal_points)
+    tracks_px = _tracks_array(rig, tracks)
+    q = np.asarray(tracks_px, dtype=np.float64) - rig_principal_points(rig, principal_points)
     solved = _masked_solve(rig, q)
     a = solved['a']
     valid = (solved['views'] >= 2) & (a > 0.0) & (a < np.inf) & np.isfinite(solved['rss'])
