@@ -22,6 +22,7 @@ centres' plane coordinates, the offsets pixels, the assumed principal points
 """
 
 from dataclasses import dataclass
+from typing import Any, cast, Dict, Optional
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from stereo_normal_ros.core.gauge import gauge_basis, remove_gauge
 # Default geometry per model: plane unit, offset unit, ring radius of the
 # camera layout, camera height above the plane, focal length (offset unit),
 # radius of the disc holding the marks, correction size, noise std.
-_DEFAULTS = {
+_DEFAULTS: Dict[str, Dict[str, Any]] = {
     'plate': {'units': 'mm', 'radius': 350.0, 'height': 2500.0, 'focal_length': 120.0,
               'window_radius': 450.0, 'correction_size': 0.05, 'noise': 0.001},
     'digital': {'units': 'px (anchors in m)', 'radius': 0.15, 'height': 2.0,
@@ -86,25 +87,26 @@ class SimulatedRig:
     mark_ids: tuple
     observations: np.ndarray
     principal_points: np.ndarray
-    anchors: object
+    anchors: Optional[np.ndarray]
     references: np.ndarray
     true_corrections: np.ndarray
     noise: float
 
-    def inputs(self):
+    def inputs(self) -> Dict[str, Any]:
         """Return the keyword arguments of ``correct_principal_points``."""
         return {'observations': self.observations, 'principal_points': self.principal_points,
                 'anchors': self.anchors, 'model': self.model,
                 'camera_names': self.camera_names, 'references': self.references,
                 'mark_ids': self.mark_ids}
 
-    def true_gauge(self):
+    def true_gauge(self) -> np.ndarray:
         """Return the gauge (3, 2n) at the true corrections."""
         if self.model == 'plate':
             return gauge_basis(self.principal_points, self.true_corrections, model='plate')
-        return gauge_basis(self.anchors, model='digital')
+        # The digital model has anchors (the camera centres' plane coordinates).
+        return gauge_basis(cast(np.ndarray, self.anchors), model='digital')
 
-    def observable_truth(self):
+    def observable_truth(self) -> np.ndarray:
         """Return the true corrections projected orthogonally to the gauge, (n, 2)."""
         gauge = self.true_gauge()
         flat = self.true_corrections.ravel()
@@ -136,8 +138,10 @@ def _build(model, names, centres, focal_length, marks, corrections, noise, rng, 
         true_corrections=corrections, noise=float(noise))
 
 
-def simulate_rig(n_cameras=4, n_marks=14, *, model='plate', noise=None, correction_size=None,
-                 depth_spread=0.0, seed=0, visibility=1.0, plate_scale=1.0):
+def simulate_rig(n_cameras: int = 4, n_marks: int = 14, *, model: str = 'plate',
+                 noise: Optional[float] = None, correction_size: Optional[float] = None,
+                 depth_spread: float = 0.0, seed: int = 0, visibility: float = 1.0,
+                 plate_scale: float = 1.0) -> SimulatedRig:
     """
     Simulate a rig of cameras on a jittered ring above a disc of marks.
 
@@ -218,7 +222,7 @@ SOURCE_LIKE_NEAR_MARKS_MM = ((0.0, 2.0), (180.0, 182.0), (-230.0, 226.0), (302.0
                              (-90.0, -301.0))
 
 
-def source_like_rig(seed=0, *, noise=0.002):
+def source_like_rig(seed: int = 0, *, noise: float = 0.002) -> SimulatedRig:
     """
     Return a plate rig like the source's: 4 cameras, 14 window crosses, mm.
 

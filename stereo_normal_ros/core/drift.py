@@ -19,12 +19,13 @@ numpy only; nothing here imports ROS.
 
 from dataclasses import dataclass
 import math
-from typing import Optional, Tuple
+from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from stereo_normal_ros.core.gauge import gauge_basis, GAUGE_DIMENSION, pair_reference_map
-from stereo_normal_ros.core.nview import design_matrix, track_residuals
+from stereo_normal_ros.core.nview import design_matrix, NormalRig, track_residuals
 
 __all__ = ['DriftEstimate', 'estimate_drift']
 
@@ -81,7 +82,7 @@ class DriftEstimate:
     inliers: np.ndarray
     gauge_reference: Optional[Tuple[str, str]] = None
 
-    def along_offset_error_px(self):
+    def along_offset_error_px(self) -> np.ndarray:
         """
         Return each camera's standard error along its own offset, shape (n,).
 
@@ -101,7 +102,7 @@ class DriftEstimate:
                 out[k] = math.sqrt(max(float(np.linalg.eigvalsh(block)[-1]), 0.0))
         return out
 
-    def exceeding(self, limit_px, sigmas):
+    def exceeding(self, limit_px: float, sigmas: float) -> List[int]:
         """
         Return the cameras whose offset exceeds `limit_px` with significance.
 
@@ -145,8 +146,10 @@ def _projectors(layout, codes, n):
     return out
 
 
-def estimate_drift(rig, tracks, *, principal_points=None, reference_pair=None,
-                   max_residual_px=math.inf, iterations=3):
+def estimate_drift(rig: NormalRig, tracks: ArrayLike, *,
+                   principal_points: Optional[ArrayLike] = None,
+                   reference_pair: Optional[Sequence[Union[str, int]]] = None,
+                   max_residual_px: float = math.inf, iterations: int = 3) -> DriftEstimate:
     """
     Estimate the principal-point offsets of the cameras from ordinary tracks.
 
