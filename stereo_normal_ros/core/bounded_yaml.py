@@ -21,12 +21,13 @@ of a 5 MB file). Time and memory are linear in the text's length.
 import gc
 import re
 import reprlib
+from typing import Any, Callable, Optional
 
 import yaml
 
 __all__ = ['load_yaml', 'PROGRESS_EVENTS', 'short_repr', 'YAML_PARSER']
 
-_PARSER = getattr(yaml, 'CSafeLoader', None) if getattr(yaml, '__with_libyaml__', False) \
+_PARSER: Any = getattr(yaml, 'CSafeLoader', None) if getattr(yaml, '__with_libyaml__', False) \
     else None
 #: The YAML parser in use: ``'libyaml'`` (PyYAML's C binding) or ``'pure-python'``.
 YAML_PARSER = 'libyaml' if _PARSER is not None else 'pure-python'
@@ -58,7 +59,7 @@ _repr.maxlist = _repr.maxtuple = _repr.maxdict = 6
 _repr.maxlevel = 3
 
 
-def short_repr(value):
+def short_repr(value: object) -> str:
     """Return a bounded repr of a value for a message (no recursion, no huge text)."""
     try:
         return _repr.repr(value)
@@ -238,7 +239,8 @@ def _yaml_problem(exc):
     return f'invalid YAML{where}: {_problem(exc)}'
 
 
-def load_yaml(text, source, *, max_depth, max_nodes, max_number_chars, progress=None):
+def load_yaml(text: str, source: str, *, max_depth: int, max_nodes: int, max_number_chars: int,
+              progress: Optional[Callable[[float], object]] = None) -> Any:
     """
     Return the one YAML document of `text` as Python objects, within bounds.
 

@@ -59,6 +59,7 @@ import math
 import numbers
 import os
 import stat
+from typing import Callable, Dict, Optional, Union
 
 import numpy as np
 from stereo_normal_ros.core.bounded_yaml import load_yaml, short_repr, YAML_PARSER
@@ -224,7 +225,7 @@ def _as_array(values, where, source):
     return array
 
 
-def parse_observations(document, source='<document>'):
+def parse_observations(document: object, source: str = '<document>') -> ObservationSet:
     """
     Validate a parsed observation document and return it as arrays.
 
@@ -248,16 +249,16 @@ def parse_observations(document, source='<document>'):
         duplicate mark ids, observations naming an unknown camera.
 
     """
-    document = _mapping(document, 'the document', source)
-    _unknown_keys(document, _TOP_KEYS, 'the document', source)
-    units = document.get('units')
+    top = _mapping(document, 'the document', source)
+    _unknown_keys(top, _TOP_KEYS, 'the document', source)
+    units = top.get('units')
     if units is not None and not isinstance(units, (str, numbers.Real)):
         raise ValueError(f'{source}: units must be text, got {_short(units)}')
-    model = document.get('model')
+    model = top.get('model')
     if model is not None and not (isinstance(model, str) and model in MODELS):
         raise ValueError(f'{source}: model must be one of {", ".join(MODELS)}, got '
                          f'{_short(model)}')
-    cameras = _mapping(document.get('cameras'), 'cameras', source)
+    cameras = _mapping(top.get('cameras'), 'cameras', source)
     if not cameras:
         raise ValueError(f'{source}: cameras is empty')
     if len(cameras) > MAX_CAMERAS:
@@ -284,7 +285,7 @@ def parse_observations(document, source='<document>'):
     index = {name: j for j, (name, _) in enumerate(cameras.items())}
     n = len(names)
 
-    marks = document.get('marks')
+    marks = top.get('marks')
     if not isinstance(marks, list) or not marks:
         raise ValueError(f'{source}: marks must be a non-empty list')
     if len(marks) > MAX_MARKS:
@@ -332,7 +333,7 @@ def parse_observations(document, source='<document>'):
             reference_values, lambda k: f'mark {_short(ids[reference_rows[k]])} reference',
             source)
     if len(set(ids)) != len(ids):
-        counts = {}
+        counts: Dict[Union[int, str], int] = {}
         for mark_id in ids:
             counts[mark_id] = counts.get(mark_id, 0) + 1
         repeated = [mark_id for mark_id, count in counts.items() if count > 1]
@@ -350,7 +351,10 @@ def parse_observations(document, source='<document>'):
 # Files and text
 # --------------------------------------------------------------------------
 
-def parse_observation_text(text, source='<text>', *, progress=None):
+def parse_observation_text(text: Union[str, bytes, bytearray, memoryview],
+                           source: str = '<text>', *,
+                           progress: Optional[Callable[[float], object]] = None
+                           ) -> ObservationSet:
     """
     Parse and validate the text (or UTF-8 bytes) of an observation file.
 
@@ -417,7 +421,8 @@ def _read_bytes(path):
     return data
 
 
-def read_observations(path, *, progress=None):
+def read_observations(path: Union[str, os.PathLike[str]], *,
+                      progress: Optional[Callable[[float], object]] = None) -> ObservationSet:
     """
     Read and validate an observation file.
 
