@@ -31,6 +31,7 @@ setup(
         'console_scripts': [
             'triangulation_node = stereo_normal_ros.ros.executables:triangulation_node',
             'stereo_matcher_node = stereo_normal_ros.ros.executables:stereo_matcher_node',
+            'stereo_pipeline_node = stereo_normal_ros.ros.executables:stereo_pipeline_node',
         ],
     },
 )

@@ -13,6 +13,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header
 from stereo_normal_ros.ros.images import array_to_image
 from stereo_normal_ros.ros.matcher_node import MatcherNode
+from stereo_normal_ros.ros.pipeline_node import make_pipeline
 from stereo_normal_ros.ros.triangulation_node import TriangulationNode
 from waiting import HANG_GUARD_S
 
@@ -48,20 +49,31 @@ def header(stamp_ns, frame_id='camera'):
 
 
 class Pipeline(SpunNodes):
-    """The matcher node, optionally the triangulation node, and a client node."""
+    """
+    The matcher node, optionally the triangulation node, and a client node.
+
+    ``single_process``: both nodes as ``stereo_pipeline_node`` builds them
+    (ros/pipeline_node.py: the pairs pass in memory), from one parameter
+    list; else each node on its own, the pairs over ``keypoint_pairs``.
+    """
 
     def __init__(self, matcher_parameters, triangulation_parameters=None,
-                 cameras=('left', 'right'), image_qos=None):
+                 cameras=('left', 'right'), image_qos=None, single_process=False):
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.nodes = []
         self.matcher = None
-        if matcher_parameters is not None:
+        self.triangulation = None
+        self.single_process = single_process
+        if single_process:
+            self.matcher, self.triangulation = make_pipeline(
+                context=self.context, parameter_overrides=matcher_parameters)
+            self.nodes += [self.matcher, self.triangulation]
+        if matcher_parameters is not None and not single_process:
             self.matcher = MatcherNode(context=self.context,
                                        parameter_overrides=matcher_parameters)
             self.nodes.append(self.matcher)
-        self.triangulation = None
-        if triangulation_parameters is not None:
+        if triangulation_parameters is not None and not single_process:
             self.triangulation = TriangulationNode(
                 context=self.context, parameter_overrides=triangulation_parameters)
             self.nodes.append(self.triangulation)
@@ -111,8 +123,12 @@ class Pipeline(SpunNodes):
         guard; None: waits ``timeout`` for nothing, so pass a short one).
         """
         if self.matcher is not None and self.triangulation is not None:
-            # The triangulation node must hear the pairs, not only our client.
-            assert self.wait_for(lambda: self.matcher._pairs_pub.get_subscription_count() >= 2)
+            # The triangulation node must hear the pairs, not only our client
+            # (in one process it gets them in memory), and our client the points.
+            listeners = 1 if self.single_process else 2
+            assert self.wait_for(
+                lambda: self.matcher._pairs_pub.get_subscription_count() >= listeners)
+            self.wait_for_subscribers(self.triangulation._points_pub)
         before = self.count(expect) if expect else 0
         for name, image in images.items():
             self.wait_for_subscribers(self.image_pubs[name])

@@ -3,9 +3,10 @@
 """
 The package's executables, quiet on Ctrl-C from their first instruction on.
 
-``ros2 run stereo_normal_ros triangulation_node`` and ``stereo_matcher_node``
-start here. The console script imports this module before anything else, and
-importing it installs a SIGINT and SIGTERM handler at once: until the node's
+``ros2 run stereo_normal_ros triangulation_node``, ``stereo_matcher_node``
+and ``stereo_pipeline_node`` (both nodes in one process) start here. The
+console script imports this module before anything else, and importing it
+installs a SIGINT and SIGTERM handler at once: until the node's
 run loop takes over (:func:`stereo_normal_ros.ros.runtime.run_node`), a signal
 ends the process at once with exit code 0. Nothing exists yet that would need
 shutting down, and numpy, numba and rclpy take seconds to import on a busy
@@ -42,4 +43,10 @@ def triangulation_node() -> int:
 def stereo_matcher_node() -> int:
     """Run the keypoint matcher node (executable ``stereo_matcher_node``)."""
     from stereo_normal_ros.ros.matcher_node import main
+    return main()
+
+
+def stereo_pipeline_node() -> int:
+    """Run the matcher and the triangulation node in one process (``stereo_pipeline_node``)."""
+    from stereo_normal_ros.ros.pipeline_node import main
     return main()

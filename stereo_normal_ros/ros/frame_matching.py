@@ -84,6 +84,7 @@ class FrameMatcher:
         self._counts = reporter.counts
         self._publish_pairs = publish_pairs
         self._publish_tracks = publish_tracks
+        self._pair_consumers = []
         self._last = {}
         self.principal_points = dict.fromkeys(self._names)
         self._sync = ExactTimeSynchronizer(self._names, sync_queue_size)
@@ -98,6 +99,16 @@ class FrameMatcher:
         self.config = config
         self._matchers = {camera: StereoMatcher(config.matcher) for camera in self._names}
         self._track_settings = track_settings(config)
+
+    def add_pairs_consumer(self, consume: Callable[[object], None]) -> None:
+        """
+        Hand every ``keypoint_pairs`` cloud to ``consume`` too, before it is published.
+
+        For a consumer in this process (the triangulation node's pair path in
+        the single-process pipeline, :mod:`stereo_normal_ros.ros.pipeline_node`):
+        it gets the PointCloud2 itself, never serialized.
+        """
+        self._pair_consumers.append(consume)
 
     def shut_down(self) -> None:
         """Wait for the detection threads and stop them."""
@@ -155,7 +166,10 @@ class FrameMatcher:
         columns[:, 2:4] = matches.uv_b
         columns[:, 4] = matches.distance
         columns[:, 5] = matches.ratio
-        self._publish_pairs(make_point_cloud(header, columns, PAIR_FIELDS))
+        cloud = make_point_cloud(header, columns, PAIR_FIELDS)
+        for consume in self._pair_consumers:
+            consume(cloud)
+        self._publish_pairs(cloud)
         self._counts['frames_published'] += 1
         self._counts['pairs_published'] += len(matches)
         if len(matches) == 0:

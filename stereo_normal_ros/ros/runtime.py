@@ -3,8 +3,8 @@
 """
 How the package's nodes run as processes: signals, memory, warnings, the spin loop.
 
-Both executables (``triangulation_node``, ``stereo_matcher_node``) call
-:func:`run_node` from their ``main()``.
+The executables (``triangulation_node``, ``stereo_matcher_node``,
+``stereo_pipeline_node``) call :func:`run_node` from their ``main()``.
 """
 
 import ctypes
@@ -85,14 +85,16 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
     Parameters
     ----------
     make_node : callable
-        Returns the node (rclpy is initialised by then).
+        Returns the node, or a tuple of nodes spun by the one executor
+        (rclpy is initialised by then).
     node_name : str
         For the error line.
     args : list of str, optional
         Command-line arguments for ``rclpy.init``.
     prepare : callable, optional
-        Called with the node before it spins (e.g. to compile a kernel): a
-        signal meanwhile is a clean shutdown of a node that exists.
+        Called with what ``make_node`` returned before it spins (e.g. to
+        compile a kernel): a signal meanwhile is a clean shutdown of a node
+        that exists.
 
     Returns
     -------
@@ -107,18 +109,20 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
     signal.signal(signal.SIGINT, interrupts)
     signal.signal(signal.SIGTERM, interrupts)
     code = 0
-    node = None
+    nodes = ()
     try:
         rclpy.init(args=args)
         node = make_node()
-        route_warnings_to(node.get_logger())
+        nodes = tuple(node) if isinstance(node, tuple) else (node,)
+        route_warnings_to(nodes[0].get_logger())
         if prepare is not None:
             prepare(node)
         # A signal during prepare (a first compilation takes seconds) has shut
         # the context down already: then there is nothing to spin.
         if rclpy.ok() and not interrupts.count:
             executor = SingleThreadedExecutor()
-            executor.add_node(node)
+            for each in nodes:
+                executor.add_node(each)
             while rclpy.ok() and not interrupts.count:
                 executor.spin_once(timeout_sec=0.5)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -136,7 +140,7 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        if node is not None:
-            node.destroy_node()
+        for each in reversed(nodes):
+            each.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -57,7 +57,8 @@ __all__ = ['NODE_NAME', 'POINT_FIELDS', 'TriangulationNode', 'main']
 class TriangulationNode(NodeShell):
     """Triangulate matched keypoint pairs of a normal stereo rig by solution (18)."""
 
-    def __init__(self, *, warm_up_kernel: bool = True, **kwargs: object) -> None:
+    def __init__(self, *, warm_up_kernel: bool = True, pairs_in_process: bool = False,
+                 **kwargs: object) -> None:
         super().__init__(NODE_NAME, PARAMETERS, **kwargs)
         values = self.parameter_values()
         config = config_from_parameters(values)
@@ -90,11 +91,12 @@ class TriangulationNode(NodeShell):
                 lambda msg, camera=camera: guarded(self._on_camera_info, msg, camera),
                 qos_profile_sensor_data, event_callbacks=quiet)
         self._drain_limit = depth
-        self._keypoints_sub = self.create_subscription(
+        # pairs_in_process: a matcher in this process hands the pairs to
+        # self.pairs itself (ros/pipeline_node.py); the topic is not read.
+        self._keypoints_sub = None if pairs_in_process else self.create_subscription(
             PointCloud2, 'keypoint_pairs', self._on_keypoint_stream, reliable,
             event_callbacks=quiet, raw=True)
         self._reliable_inputs = [
-            self._keypoints_sub,
             self.create_subscription(
                 PointCloud2, 'keypoint_tracks', lambda msg: guarded(self._on_tracks, msg),
                 reliable, event_callbacks=quiet),
@@ -103,6 +105,8 @@ class TriangulationNode(NodeShell):
                 lambda msg: guarded(self.marks.on_observations, msg),
                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
                 event_callbacks=quiet)]
+        if self._keypoints_sub is not None:
+            self._reliable_inputs.insert(0, self._keypoints_sub)
         # The correction awaits its worker: in a group of its own, so that
         # while it waits every other callback (of the default group) runs.
         self.create_service(Trigger, '~/correct_principal_points', self._on_correct,
