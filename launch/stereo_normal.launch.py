@@ -6,24 +6,38 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.substitutions import LaunchConfiguration
+from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, NotEqualsSubstitution
 from launch_ros.actions import Node
 
 
 def generate_launch_description():
     """Return the launch description: one node, parameters from ``params_file``."""
-    default_params = os.path.join(
-        get_package_share_directory('stereo_normal_ros'), 'config', 'stereo_normal.yaml')
+    share = get_package_share_directory('stereo_normal_ros')
+    default_params = os.path.join(share, 'config', 'stereo_normal.yaml')
+    default_profile = os.path.join(share, 'config', 'fastdds_large_images.xml')
+    fastdds_profile = LaunchConfiguration('fastdds_profile')
+    with_profile = IfCondition(NotEqualsSubstitution(fastdds_profile, ''))
     return LaunchDescription([
         DeclareLaunchArgument(
             'params_file', default_value=default_params,
             description='YAML file with the node parameters (rig, limits, QoS)'),
-        Node(
-            package='stereo_normal_ros',
-            executable='triangulation_node',
-            name='stereo_normal_triangulation',
-            parameters=[LaunchConfiguration('params_file')],
-            output='screen',
-        ),
+        DeclareLaunchArgument(
+            'fastdds_profile', default_value=default_profile,
+            description='Fast DDS XML profile of the node (default: the shipped '
+                        'large-image transports); empty: none, Fast DDS defaults'),
+        # Scoped: the profile reaches the node, not the processes of a launch
+        # file that includes this one.
+        GroupAction(scoped=True, actions=[
+            SetEnvironmentVariable('FASTRTPS_DEFAULT_PROFILES_FILE', fastdds_profile,
+                                   condition=with_profile),
+            Node(
+                package='stereo_normal_ros',
+                executable='triangulation_node',
+                name='stereo_normal_triangulation',
+                parameters=[LaunchConfiguration('params_file')],
+                output='screen',
+            ),
+        ]),
     ])

@@ -6,16 +6,20 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.substitutions import LaunchConfiguration
+from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
+from launch.conditions import IfCondition, UnlessCondition
+from launch.substitutions import LaunchConfiguration, NotEqualsSubstitution
 from launch_ros.actions import Node
 
 
 def generate_launch_description():
     """Return the launch description: images -> matcher -> triangulation -> points."""
-    default_params = os.path.join(
-        get_package_share_directory('stereo_normal_ros'), 'config', 'stereo_normal.yaml')
+    share = get_package_share_directory('stereo_normal_ros')
+    default_params = os.path.join(share, 'config', 'stereo_normal.yaml')
+    default_profile = os.path.join(share, 'config', 'fastdds_large_images.xml')
     params_file = LaunchConfiguration('params_file')
+    fastdds_profile = LaunchConfiguration('fastdds_profile')
+    single_process = LaunchConfiguration('single_process')
     cameras = ('left', 'right', 'top')
     arguments = [DeclareLaunchArgument(
         'params_file', default_value=default_params,
@@ -28,17 +32,33 @@ def generate_launch_description():
             DeclareLaunchArgument(
                 f'{camera}_camera_info', default_value=f'/{camera}/camera_info',
                 description=f'camera info topic of camera {camera}')]
+    arguments += [
+        DeclareLaunchArgument(
+            'single_process', default_value='false',
+            description='true: both nodes in one process (stereo_pipeline_node), the pairs '
+                        'passed in memory; keypoint_pairs is still published'),
+        DeclareLaunchArgument(
+            'fastdds_profile', default_value=default_profile,
+            description='Fast DDS XML profile of the processes started here (default: the '
+                        'shipped large-image transports); empty: none, Fast DDS defaults')]
+    image_remappings = [(f'{camera}/image_rect', LaunchConfiguration(f'{camera}_image'))
+                        for camera in cameras]
     info_remappings = [(f'{camera}/camera_info', LaunchConfiguration(f'{camera}_camera_info'))
                        for camera in cameras]
-    return LaunchDescription(arguments + [
+    with_profile = IfCondition(NotEqualsSubstitution(fastdds_profile, ''))
+    # Scoped: the profile reaches the processes started here, not those of
+    # a launch file that includes this one.
+    return LaunchDescription(arguments + [GroupAction(scoped=True, actions=[
+        SetEnvironmentVariable('FASTRTPS_DEFAULT_PROFILES_FILE', fastdds_profile,
+                               condition=with_profile),
         Node(
             package='stereo_normal_ros',
             executable='stereo_matcher_node',
             name='stereo_keypoint_matcher',
             parameters=[params_file],
-            remappings=[(f'{camera}/image_rect', LaunchConfiguration(f'{camera}_image'))
-                        for camera in cameras] + info_remappings,
+            remappings=image_remappings + info_remappings,
             output='screen',
+            condition=UnlessCondition(single_process),
         ),
         Node(
             package='stereo_normal_ros',
@@ -47,5 +67,15 @@ def generate_launch_description():
             parameters=[params_file],
             remappings=info_remappings,
             output='screen',
+            condition=UnlessCondition(single_process),
         ),
-    ])
+        # Both nodes keep their own names: a name here would rename both.
+        Node(
+            package='stereo_normal_ros',
+            executable='stereo_pipeline_node',
+            parameters=[params_file],
+            remappings=image_remappings + info_remappings,
+            output='screen',
+            condition=IfCondition(single_process),
+        ),
+    ])])

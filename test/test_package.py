@@ -173,6 +173,9 @@ def test_colcon_installs_what_ros2_run_and_launch_need(colcon_install):
     matcher = prefix / 'lib' / 'stereo_normal_ros' / 'stereo_matcher_node'
     assert matcher.is_file() and os.access(matcher, os.X_OK)
     assert "'console_scripts', 'stereo_matcher_node'" in matcher.read_text()
+    pipeline = prefix / 'lib' / 'stereo_normal_ros' / 'stereo_pipeline_node'
+    assert pipeline.is_file() and os.access(pipeline, os.X_OK)
+    assert "'console_scripts', 'stereo_pipeline_node'" in pipeline.read_text()
     assert (share / 'launch' / 'stereo_pipeline.launch.py').read_bytes() == \
         PIPELINE_LAUNCH_FILE.read_bytes()
     # `ros2 launch stereo_normal_ros stereo_normal.launch.py` looks in share/<pkg>/launch.
@@ -293,10 +296,12 @@ def test_launch_file_has_the_canonical_jazzy_form():
     assert substitution.func.id == 'LaunchConfiguration'
     assert ast.literal_eval(substitution.args[0]) == 'params_file'
     declared = [c for c in calls if getattr(c.func, 'id', None) == 'DeclareLaunchArgument']
-    assert [ast.literal_eval(c.args[0]) for c in declared] == ['params_file']
+    assert [ast.literal_eval(c.args[0]) for c in declared] == ['params_file', 'fastdds_profile']
+    _check_fastdds_profile(tree, calls, declared)
     # The executable it names is the one setup.py installs.
     setup = (PACKAGE_ROOT / 'setup.py').read_text()
-    assert "'triangulation_node = stereo_normal_ros.ros.triangulation_node:main'" in setup
+    assert "'triangulation_node = stereo_normal_ros.ros.executables:triangulation_node'" \
+        in setup
 
 
 def test_default_config_is_a_parameter_file_for_the_node():
@@ -313,6 +318,31 @@ def test_default_config_is_a_parameter_file_for_the_node():
         assert not set(own) & set(params), node
 
 
+def _check_fastdds_profile(tree, calls, declared):
+    """Check the profile: the shipped one by default, to the launched processes; '' is off."""
+    [argument] = [{k.arg: k.value for k in c.keywords} for c in declared
+                  if ast.unparse(c.args[0]) == "'fastdds_profile'"]
+    assert ast.unparse(argument['default_value']) == 'default_profile'
+    [profile] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
+                 and ast.unparse(n.targets[0]) == 'default_profile']
+    assert profile == "os.path.join(share, 'config', 'fastdds_large_images.xml')"
+    assert (PACKAGE_ROOT / 'config' / 'fastdds_large_images.xml').is_file()
+    [condition] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
+                   and ast.unparse(n.targets[0]) == 'with_profile']
+    assert condition == "IfCondition(NotEqualsSubstitution(fastdds_profile, ''))"
+    [environment] = [c for c in calls if getattr(c.func, 'id', None) == 'SetEnvironmentVariable']
+    assert [ast.unparse(a) for a in environment.args] == [
+        "'FASTRTPS_DEFAULT_PROFILES_FILE'", 'fastdds_profile']
+    assert ast.unparse({k.arg: k.value for k in environment.keywords}['condition']) == \
+        'with_profile'
+    # In a scoped group with the nodes: it reaches their processes only.
+    [group] = [c for c in calls if getattr(c.func, 'id', None) == 'GroupAction']
+    keywords = {k.arg: k.value for k in group.keywords}
+    assert ast.literal_eval(keywords['scoped']) is True
+    inside = [getattr(a.func, 'id', None) for a in keywords['actions'].elts]
+    assert inside[0] == 'SetEnvironmentVariable' and set(inside[1:]) == {'Node'}
+
+
 def _launch_nodes(path):
     tree = ast.parse(path.read_text())
     imports = {(node.module, alias.name) for node in ast.walk(tree)
@@ -321,7 +351,9 @@ def _launch_nodes(path):
     assert ('launch.substitutions', 'LaunchConfiguration') in imports
     assert 'generate_launch_description' in {node.name for node in tree.body
                                              if isinstance(node, ast.FunctionDef)}
-    calls = [node for node in ast.walk(tree) if isinstance(node, ast.Call)]
+    # In the order of the source (ast.walk goes breadth first).
+    calls = sorted((node for node in ast.walk(tree) if isinstance(node, ast.Call)),
+                   key=lambda call: (call.lineno, call.col_offset))
     nodes = [{k.arg: k.value for k in c.keywords} for c in calls
              if getattr(c.func, 'id', None) == 'Node']
     declared = [ast.unparse(c.args[0]) for c in calls
@@ -331,25 +363,46 @@ def _launch_nodes(path):
 
 def test_pipeline_launch_file_starts_both_nodes_from_one_parameter_file():
     tree, nodes, declared = _launch_nodes(PIPELINE_LAUNCH_FILE)
-    assert [(ast.literal_eval(n['executable']), ast.literal_eval(n['name'])) for n in nodes] == [
+    assert [(ast.literal_eval(n['executable']), ast.literal_eval(n['name']) if 'name' in n
+             else None) for n in nodes] == [
         ('stereo_matcher_node', 'stereo_keypoint_matcher'),
-        ('triangulation_node', 'stereo_normal_triangulation')]
+        ('triangulation_node', 'stereo_normal_triangulation'),
+        # One process, both nodes: a name would rename both.
+        ('stereo_pipeline_node', None)]
     params = [name for name in ast.walk(tree) if isinstance(name, ast.Assign)
               and ast.unparse(name.value) == "LaunchConfiguration('params_file')"]
     assert len(params) == 1
     for node in nodes:
         assert ast.unparse(node['parameters']) == '[params_file]'
-    # Arguments: the parameter file, and an image and a camera-info topic per camera.
-    assert declared == ["'params_file'", "f'{camera}_image'", "f'{camera}_camera_info'"]
+    # Arguments: the parameter file, an image and a camera-info topic per camera,
+    # one process or two, the Fast DDS profile.
+    assert declared == ["'params_file'", "f'{camera}_image'", "f'{camera}_camera_info'",
+                        "'single_process'", "'fastdds_profile'"]
+    calls = [node for node in ast.walk(tree) if isinstance(node, ast.Call)]
+    [single] = [{k.arg: k.value for k in c.keywords} for c in calls
+                if getattr(c.func, 'id', None) == 'DeclareLaunchArgument'
+                and ast.unparse(c.args[0]) == "'single_process'"]
+    assert ast.literal_eval(single['default_value']) == 'false'
+    assert [ast.unparse(n['condition']) for n in nodes] == [
+        'UnlessCondition(single_process)', 'UnlessCondition(single_process)',
+        'IfCondition(single_process)']
+    _check_fastdds_profile(
+        tree, calls, [c for c in calls if getattr(c.func, 'id', None) == 'DeclareLaunchArgument'])
     cameras = [ast.literal_eval(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
                and ast.unparse(n.targets[0]) == 'cameras']
     assert cameras == [('left', 'right', 'top')]
     # Both nodes take the camera-info remappings; the matcher the image ones too.
-    matcher, triangulation = (ast.unparse(n['remappings']) for n in nodes)
-    assert "(f'{camera}/image_rect', LaunchConfiguration(f'{camera}_image'))" in matcher
-    assert matcher.endswith('+ info_remappings') and triangulation == 'info_remappings'
+    matcher, triangulation, pipeline = (ast.unparse(n['remappings']) for n in nodes)
+    assert matcher == pipeline == 'image_remappings + info_remappings'
+    assert triangulation == 'info_remappings'
+    [images] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
+                and ast.unparse(n.targets[0]) == 'image_remappings']
+    assert "(f'{camera}/image_rect', LaunchConfiguration(f'{camera}_image'))" in images
     [info] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
               and ast.unparse(n.targets[0]) == 'info_remappings']
     assert "(f'{camera}/camera_info', LaunchConfiguration(f'{camera}_camera_info'))" in info
     setup = (PACKAGE_ROOT / 'setup.py').read_text()
-    assert "'stereo_matcher_node = stereo_normal_ros.ros.matcher_node:main'" in setup
+    assert "'stereo_matcher_node = stereo_normal_ros.ros.executables:stereo_matcher_node'" \
+        in setup
+    assert "'stereo_pipeline_node = stereo_normal_ros.ros.executables:stereo_pipeline_node'" \
+        in setup
