@@ -8,7 +8,8 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
 from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, NotEqualsSubstitution
+from launch.substitutions import (
+    AndSubstitution, LaunchConfiguration, NotEqualsSubstitution)
 from launch_ros.actions import Node
 
 
@@ -18,7 +19,9 @@ def generate_launch_description():
     default_params = os.path.join(share, 'config', 'stereo_normal.yaml')
     default_profile = os.path.join(share, 'config', 'fastdds_large_images.xml')
     fastdds_profile = LaunchConfiguration('fastdds_profile')
-    with_profile = IfCondition(NotEqualsSubstitution(fastdds_profile, ''))
+    # 'none' (or '', which ros2 launch's command line cannot pass): no profile.
+    with_profile = IfCondition(AndSubstitution(NotEqualsSubstitution(fastdds_profile, ''),
+                                               NotEqualsSubstitution(fastdds_profile, 'none')))
     return LaunchDescription([
         DeclareLaunchArgument(
             'params_file', default_value=default_params,
@@ -26,7 +29,7 @@ def generate_launch_description():
         DeclareLaunchArgument(
             'fastdds_profile', default_value=default_profile,
             description='Fast DDS XML profile of the node (default: the shipped '
-                        'large-image transports); empty: none, Fast DDS defaults'),
+                        'large-image transports); none: Fast DDS defaults'),
         # Scoped: the profile reaches the node, not the processes of a launch
         # file that includes this one.
         GroupAction(scoped=True, actions=[

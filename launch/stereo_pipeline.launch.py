@@ -8,7 +8,8 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
 from launch.conditions import IfCondition, UnlessCondition
-from launch.substitutions import LaunchConfiguration, NotEqualsSubstitution
+from launch.substitutions import (
+    AndSubstitution, LaunchConfiguration, NotEqualsSubstitution)
 from launch_ros.actions import Node
 
 
@@ -40,12 +41,14 @@ def generate_launch_description():
         DeclareLaunchArgument(
             'fastdds_profile', default_value=default_profile,
             description='Fast DDS XML profile of the processes started here (default: the '
-                        'shipped large-image transports); empty: none, Fast DDS defaults')]
+                        'shipped large-image transports); none: Fast DDS defaults')]
     image_remappings = [(f'{camera}/image_rect', LaunchConfiguration(f'{camera}_image'))
                         for camera in cameras]
     info_remappings = [(f'{camera}/camera_info', LaunchConfiguration(f'{camera}_camera_info'))
                        for camera in cameras]
-    with_profile = IfCondition(NotEqualsSubstitution(fastdds_profile, ''))
+    # 'none' (or '', which ros2 launch's command line cannot pass): no profile.
+    with_profile = IfCondition(AndSubstitution(NotEqualsSubstitution(fastdds_profile, ''),
+                                               NotEqualsSubstitution(fastdds_profile, 'none')))
     # Scoped: the profile reaches the processes started here, not those of
     # a launch file that includes this one.
     return LaunchDescription(arguments + [GroupAction(scoped=True, actions=[

@@ -319,7 +319,7 @@ def test_default_config_is_a_parameter_file_for_the_node():
 
 
 def _check_fastdds_profile(tree, calls, declared):
-    """Check the profile: the shipped one by default, to the launched processes; '' is off."""
+    """Check the profile: the shipped one by default, to the launched processes; 'none': off."""
     [argument] = [{k.arg: k.value for k in c.keywords} for c in declared
                   if ast.unparse(c.args[0]) == "'fastdds_profile'"]
     assert ast.unparse(argument['default_value']) == 'default_profile'
@@ -329,7 +329,8 @@ def _check_fastdds_profile(tree, calls, declared):
     assert (PACKAGE_ROOT / 'config' / 'fastdds_large_images.xml').is_file()
     [condition] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
                    and ast.unparse(n.targets[0]) == 'with_profile']
-    assert condition == "IfCondition(NotEqualsSubstitution(fastdds_profile, ''))"
+    assert condition == ("IfCondition(AndSubstitution(NotEqualsSubstitution(fastdds_profile, ''), "
+                         "NotEqualsSubstitution(fastdds_profile, 'none')))")
     [environment] = [c for c in calls if getattr(c.func, 'id', None) == 'SetEnvironmentVariable']
     assert [ast.unparse(a) for a in environment.args] == [
         "'FASTRTPS_DEFAULT_PROFILES_FILE'", 'fastdds_profile']

@@ -19,23 +19,22 @@ and resized to 1280 x 720:
   smallest multiple of 16 covering the scaled truth as the disparity range;
   their time, points and accuracy (within 1 px of the ground truth, median
   depth error of those) beside the matcher's, and the time ratios.
-- Latency image-in to points-out through both nodes, each a subprocess on
-  localhost DDS with OpenCV's default threads: one frame at a time, from
-  publishing the two images (rgb8, reliable) to receiving ``points``;
-  p50 and p99 of ``--frames`` frames.
+- Latency image-in to points-out through the two-process and the
+  single-process pipelines, against the in-process compute of the same
+  frames (:mod:`stereo_normal_ros.tools.bench_pipeline`): images published
+  at ``--rate`` Hz, the launch files' default transports (the shipped Fast
+  DDS profile) in every process.
 """
 
 import json
 import os
-import pathlib
 import sys
-import tempfile
 import time
 
 import cv2
 import numpy as np
 
-from stereo_normal_ros.tools.arguments import positive_int
+from stereo_normal_ros.tools.arguments import positive_float, positive_int
 from stereo_normal_ros.tools.machine import machine_facts, machine_line
 
 _SIZES = {'real': None, '720p': (1280, 720)}
@@ -46,7 +45,6 @@ _VARIANTS = (
 )
 _FRAME_TARGET_FPS = 30.0
 _SGBM_FRAMES = 10
-_LATENCY_TARGET_MS = 1e3 / 30.0
 
 
 def register(subparsers):
@@ -65,9 +63,12 @@ def register(subparsers):
                         help='only the matcher frame rate (no nodes)')
     parser.add_argument('--encoding', choices=('rgb8', 'mono8'), default='rgb8',
                         help='image encoding of the latency run (default: rgb8)')
-    parser.add_argument('--fastdds-profile', type=pathlib.Path, default=None,
+    parser.add_argument('--rate', type=positive_float, default=30.0,
+                        help='camera rate of the latency runs, Hz (default: 30)')
+    parser.add_argument('--fastdds-profile', default=None,
                         help='Fast DDS XML profile for every process of the latency run '
-                             '(e.g. config/fastdds_large_images.xml)')
+                             '(default: config/fastdds_large_images.xml, as the launch files; '
+                             'an empty string: none)')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
     parser.set_defaults(func=_command)
 
@@ -198,75 +199,34 @@ def ratios(result):
             for row in result['peers'] if row['size'] in ours]
 
 
-def latency(size_name, frames, encoding='rgb8'):
-    """Return the image-to-points latency row of one size through both nodes."""
-    from stereo_normal_ros.ros.images import array_to_image
-    from stereo_normal_ros.tools.real_pipeline import camera_infos, Pipeline, write_parameters
-    from stereo_normal_ros.tools.ros_env import configure_ros_environment
-
-    configure_ros_environment()
-    left, right, calibration = _images(_SIZES[size_name])
-    if encoding == 'mono8':
-        left, right = (cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in (left, right))
-    height, width = left.shape[:2]
-    # The camera driver's work (filling the messages) is not timed.
-    messages = {name: array_to_image(image, encoding)
-                for name, image in (('left', left), ('right', right))}
-    with tempfile.TemporaryDirectory(prefix='bench_matcher_') as folder:
-        folder = pathlib.Path(folder)
-        parameters = write_parameters(folder / 'parameters.yaml', calibration,
-                                      {'max_disparity_px': _max_disparity(width)})
-        pipeline = Pipeline(parameters, folder, camera_infos(calibration, width, height))
-        try:
-            pipeline.wait_ready()
-            pipeline.warm_up(messages)
-            times, to_pairs, pairs = [], [], []
-            for frame in range(frames):
-                pairs_msg, _, seconds = pipeline.send(messages, (frame + 1) * 10 ** 7)
-                times.append(seconds)
-                to_pairs.append(pipeline.last_pairs_latency_s)
-                pairs.append(pairs_msg.width)
-            node_ms = pipeline.diagnostics.get('stereo_keypoint_matcher', {}).get(
-                'last_frame.milliseconds')
-        finally:
-            problems = pipeline.close()
-    if problems:
-        raise OSError('; '.join(problems))
-    times_ms = 1e3 * np.asarray(times)
-    pairs_ms = 1e3 * np.asarray(to_pairs)
-    return {'size': f'{width}x{height}', 'encoding': encoding, 'frames': frames,
-            'image_bytes': int(left.nbytes), 'pairs': int(np.median(pairs)),
-            'p50_ms': float(np.percentile(times_ms, 50)),
-            'p99_ms': float(np.percentile(times_ms, 99)),
-            'max_ms': float(times_ms.max()),
-            'to_pairs_p50_ms': float(np.percentile(pairs_ms, 50)),
-            'triangulation_p50_ms': float(np.percentile(times_ms - pairs_ms, 50)),
-            'profile': os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', ''),
-            'matcher_callback_ms_last': float(node_ms) if node_ms else None}
-
-
-def run(sizes=('real', '720p'), repeat=30, frames=100, with_latency=True, encoding='rgb8'):
-    """Run the benchmark; return {'frame_rate': rows, 'latency': rows}."""
+def run(sizes=('real', '720p'), repeat=30, frames=100, with_latency=True, encoding='rgb8',
+        rate_hz=30.0):
+    """Run the benchmark; return {'frame_rate': rows, 'latency': rows, ...}."""
     result = {'frame_rate': [], 'peers': [], 'ratios': [], 'latency': []}
     for size in sizes:
         result['frame_rate'] += frame_rate(size, repeat)
         result['peers'] += peers(size, repeat)
     result['ratios'] = ratios(result)
     if with_latency:
+        from stereo_normal_ros.tools import bench_pipeline
+        frame_sets = []
         for size in sizes:
-            result['latency'].append(latency(size, frames, encoding))
+            left, right, calibration = _images(_SIZES[size])
+            frame_sets.append((left, right, calibration,
+                               {'max_disparity_px': _max_disparity(left.shape[1])}))
+        result.update(bench_pipeline.run(frame_sets, frames, rate_hz, encoding))
     return result
 
 
 def _command(args):
-    if args.fastdds_profile is not None:
-        if not args.fastdds_profile.is_file():
-            raise FileNotFoundError(f'no Fast DDS profile at {args.fastdds_profile}')
-        # Read by Fast DDS when this process and the nodes create their participants.
-        os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(args.fastdds_profile.resolve())
+    from stereo_normal_ros.tools.ros_env import default_dds_profile, use_dds_profile
+    # Read by Fast DDS when this process and the nodes create their participants.
+    use_dds_profile(default_dds_profile() if args.fastdds_profile is None
+                    else args.fastdds_profile)
     from stereo_normal_ros.tools.real_pipeline import PipelineError
     try:
-        result = run(args.sizes, args.repeat, args.frames, not args.no_latency, args.encoding)
+        result = run(args.sizes, args.repeat, args.frames, not args.no_latency, args.encoding,
+                     args.rate)
     except PipelineError as exc:
         print(f'bench-matcher FAILED: {exc}', file=sys.stderr)
         return 1
@@ -308,16 +268,6 @@ def _command(args):
             print(f'  target >= {_FRAME_TARGET_FPS:g} frames/s at 1280x720: {verdict} it '
                   f'({row["frames_per_s"]:.1f})')
     if result['latency']:
-        profile = os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') or 'default Fast DDS'
-        print(f'image-in to points-out, both nodes as subprocesses over localhost DDS '
-              f'({args.encoding} images, reliable; {profile} transports; OpenCV default '
-              f'threads), {args.frames} frames one at a time:')
-        print(f'  {"size":<9} {"pairs":>6} {"p50 ms":>8} {"p99 ms":>8} {"max ms":>8} '
-              f'{"to pairs p50":>13} {"triangulation p50":>18}')
-        for row in result['latency']:
-            print(f'  {row["size"]:<9} {row["pairs"]:>6} {row["p50_ms"]:>8.1f} '
-                  f'{row["p99_ms"]:>8.1f} {row["max_ms"]:>8.1f} '
-                  f'{row["to_pairs_p50_ms"]:>13.1f} {row["triangulation_p50_ms"]:>18.1f}')
-            verdict = 'meets' if row['p99_ms'] < _LATENCY_TARGET_MS else 'misses'
-            print(f'  target p99 < {_LATENCY_TARGET_MS:.1f} ms at {row["size"]}: {verdict} it')
+        from stereo_normal_ros.tools.bench_pipeline import print_report
+        print_report(result, args.rate, args.encoding)
     return 0

@@ -5,8 +5,9 @@ The full pipeline on a real stereo pair, for ``demo --real`` and ``bench-matcher
 
 Writes a parameter file for both nodes (the pair's rig: a horizontal base
 along the image x axis, optical axis along the base frame's x), starts the
-matcher and the triangulation node as subprocesses on it (localhost DDS,
-see :mod:`stereo_normal_ros.tools.ros_env`), and drives them from one rclpy
+matcher and the triangulation node as subprocesses on it, or both in one
+(:mod:`stereo_normal_ros.ros.pipeline_node`), on localhost DDS (see
+:mod:`stereo_normal_ros.tools.ros_env`), and drives them from one rclpy
 node: camera info of both cameras, images in, ``keypoint_pairs`` and
 ``points`` out, ``/diagnostics``. Call
 :func:`stereo_normal_ros.tools.ros_env.configure_ros_environment` before
@@ -23,8 +24,10 @@ import yaml
 
 MATCHER_NAME = 'stereo_keypoint_matcher'
 TRIANGULATION_NAME = 'stereo_normal_triangulation'
+PIPELINE_NAME = 'stereo_pipeline'
 _MODULES = {MATCHER_NAME: 'stereo_normal_ros.ros.matcher_node',
             TRIANGULATION_NAME: 'stereo_normal_ros.ros.triangulation_node'}
+_SINGLE_PROCESS_MODULES = {PIPELINE_NAME: 'stereo_normal_ros.ros.pipeline_node'}
 _STOP_TIMEOUT_S = 5.0
 
 
@@ -81,21 +84,27 @@ def camera_infos(calibration, width, height):
 
 
 class Pipeline:
-    """Both nodes as subprocesses and a client node talking to them."""
+    """
+    Both nodes as subprocesses and a client node talking to them.
 
-    def __init__(self, parameters_file, log_folder, infos):
+    ``single_process``: both nodes in one subprocess (``stereo_pipeline_node``)
+    instead of one each.
+    """
+
+    def __init__(self, parameters_file, log_folder, infos, single_process=False):
         self.processes = {}
         self.logs = {}
         self.context = self.node = self.executor = None
         try:
-            self._start(parameters_file, log_folder, infos)
+            self._start(parameters_file, log_folder, infos,
+                        _SINGLE_PROCESS_MODULES if single_process else _MODULES)
         except BaseException:
             # Whatever did start (a node process, the client) is stopped again.
             self.close()
             raise
 
-    def _start(self, parameters_file, log_folder, infos):
-        for name, module in _MODULES.items():
+    def _start(self, parameters_file, log_folder, infos, modules):
+        for name, module in modules.items():
             self.logs[name] = log_folder / f'{name}.log'
             self.processes[name] = start_logged(
                 ['-m', module, '--ros-args', '--params-file', str(parameters_file)],

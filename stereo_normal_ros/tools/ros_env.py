@@ -14,7 +14,9 @@ tool says which in its first output line (:func:`domain_note`). Its node
 subprocesses are started with :func:`child_environment`, which marks the
 environment so that a child keeps its parent's domain instead of choosing
 again, and stopped with :func:`stop_process`. The shipped parameter file is
-found by :func:`default_config_file`.
+found by :func:`default_config_file`, the shipped Fast DDS profile (what the
+launch files apply) by :func:`default_dds_profile`; a tool that measures
+with it says so with :func:`use_dds_profile`.
 
 Free is checked the way DDS allocates ports (the RTPS well-known ports of
 Fast DDS and Cyclone DDS): a participant of domain ``d`` binds UDP port
@@ -42,8 +44,8 @@ import tempfile
 __all__ = ['child_environment', 'claimed_domain', 'configure_ros_environment',
            'default_config_file', 'domain_is_free', 'domain_note', 'DOMAIN_IDS',
            'DomainClaim', 'foreign_participant_ports', 'INHERITED_DOMAIN_VARIABLE',
-           'log_tail', 'PARTICIPANT_INDICES', 'shut_down_client', 'start_logged',
-           'stop_process']
+           'default_dds_profile', 'DDS_PROFILE_VARIABLE', 'log_tail', 'PARTICIPANT_INDICES',
+           'shut_down_client', 'start_logged', 'stop_process', 'use_dds_profile']
 
 # The package's source tree (the folder holding stereo_normal_ros/).
 _PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -59,6 +61,8 @@ INHERITED_DOMAIN_VARIABLE = 'STEREO_NORMAL_ROS_TOOL_DOMAIN'
 _FOREIGN_GRAPH_VARIABLES = (
     'ROS_STATIC_PEERS', 'ROS_DISCOVERY_SERVER', 'ROS_SUPER_CLIENT', 'ROS_LOCALHOST_ONLY',
     'FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE', 'CYCLONEDDS_URI')
+#: The variable Fast DDS (ROS 2 Jazzy) reads its XML profile file from.
+DDS_PROFILE_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 _PORT_BASE = 7400
 _PORT_DOMAIN_GAIN = 250
 _PORT_UNICAST_OFFSET = 10
@@ -86,6 +90,7 @@ class DomainClaim:
 
 
 _claim = None           # this process's DomainClaim
+_dds_profile = None     # the Fast DDS profile file this tool chose (use_dds_profile)
 _lock_file = None       # the open, flock'ed lock file that holds it
 
 
@@ -222,7 +227,8 @@ def configure_ros_environment(environ=None):
 
     Sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and removes settings
     that reach other machines or graphs (``ROS_STATIC_PEERS``,
-    ``ROS_DISCOVERY_SERVER``, DDS profile files, ...). In a child of a tool
+    ``ROS_DISCOVERY_SERVER``, DDS profile files, ...), then sets the profile
+    the tool chose itself (:func:`use_dds_profile`), if any. In a child of a tool
     (:func:`child_environment`) it keeps the parent's ``ROS_DOMAIN_ID``;
     otherwise it claims, once per process, a free domain of
     :data:`DOMAIN_IDS` (not the caller's ``ROS_DOMAIN_ID``, no participant
@@ -251,6 +257,8 @@ def configure_ros_environment(environ=None):
     environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     for name in _FOREIGN_GRAPH_VARIABLES:
         environ.pop(name, None)
+    if _dds_profile is not None:
+        environ[DDS_PROFILE_VARIABLE] = _dds_profile
     caller = environ.get('ROS_DOMAIN_ID')
     if _claim is not None:
         environ['ROS_DOMAIN_ID'] = str(_claim.domain_id)
@@ -293,6 +301,44 @@ def _claim_free_domain(directory, candidates, caller):
                   f'({min(candidates)}..{max(candidates)}): each has a DDS participant on '
                   'this machine, is the exported ROS_DOMAIN_ID or is claimed by another tool '
                   f'(locks in {directory})')
+
+
+def use_dds_profile(path: str | os.PathLike | None) -> str:
+    """
+    Apply a Fast DDS XML profile file to this tool's participants and its children's.
+
+    :func:`configure_ros_environment` drops the profile files a caller
+    exported; this is one the tool chose (the shipped one is loopback and
+    shared memory only). Call before rclpy creates this process's first
+    participant: Fast DDS reads the file once per process.
+
+    Parameters
+    ----------
+    path : str or path-like or None
+        The profile file; None or '': none (Fast DDS's default transports).
+
+    Returns
+    -------
+    str
+        The absolute path in use, '' for none.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` names no file.
+
+    """
+    global _dds_profile
+    if path is None or str(path) == '':
+        _dds_profile = None
+        os.environ.pop(DDS_PROFILE_VARIABLE, None)
+        return ''
+    profile = pathlib.Path(path)
+    if not profile.is_file():
+        raise FileNotFoundError(f'no Fast DDS profile at {profile}')
+    _dds_profile = str(profile.resolve())
+    os.environ[DDS_PROFILE_VARIABLE] = _dds_profile
+    return _dds_profile
 
 
 def domain_note():
@@ -402,7 +448,22 @@ def default_config_file():
         If neither is found.
 
     """
-    source = _PACKAGE_ROOT / 'config' / 'stereo_normal.yaml'
+    return _shipped_file('stereo_normal.yaml', 'parameter file')
+
+
+def default_dds_profile():
+    """
+    Return the shipped Fast DDS profile, ``config/fastdds_large_images.xml``.
+
+    The one the launch files apply by default; found as
+    :func:`default_config_file` finds the parameter file.
+    """
+    return _shipped_file('fastdds_large_images.xml', 'Fast DDS profile')
+
+
+def _shipped_file(name, what):
+    """Return ``config/<name>`` of the source tree, else of the installed share directory."""
+    source = _PACKAGE_ROOT / 'config' / name
     if source.is_file():
         return source
     try:
@@ -410,9 +471,9 @@ def default_config_file():
         share = pathlib.Path(get_package_share_directory('stereo_normal_ros'))
     except (ImportError, LookupError, ValueError):
         raise FileNotFoundError(
-            f'no default parameter file: {source} does not exist and the package '
+            f'no default {what}: {source} does not exist and the package '
             'stereo_normal_ros is not installed (ament index)') from None
-    installed = share / 'config' / 'stereo_normal.yaml'
+    installed = share / 'config' / name
     if not installed.is_file():
-        raise FileNotFoundError(f'no default parameter file at {installed}')
+        raise FileNotFoundError(f'no default {what} at {installed}')
     return installed

@@ -36,9 +36,20 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     assert [row['peer'] for row in result['ratios']] == ['StereoBM', 'StereoSGBM']
     for row in result['ratios']:
         assert row['peer_over_matcher'] > 0.0
-    [row] = result['latency']
-    assert row['frames'] == 3 and row['pairs'] > 300 and row['encoding'] == 'rgb8'
-    assert 0 < row['to_pairs_p50_ms'] <= row['p50_ms'] <= row['p99_ms'] <= row['max_ms']
+    # The pipelines, with the launch files' default transports, against their compute.
+    [compute] = result['compute']
+    assert compute['size'] == '741x500' and compute['frames'] == 3 and compute['pairs'] > 300
+    assert 0 < compute['p50_ms'] <= compute['p99_ms'] <= compute['max_ms']
+    assert [row['pipeline'] for row in result['latency']] == ['two processes', 'one process']
+    for row in result['latency']:
+        assert row['size'] == '741x500' and row['encoding'] == 'rgb8' and row['rate_hz'] == 30.0
+        assert row['frames'] == row['received'] == 3 and row['pairs'] > 300
+        assert row['profile'].endswith('fastdds_large_images.xml')
+        assert 0 < row['to_pairs_p50_ms'] <= row['p50_ms'] <= row['p99_ms'] <= row['max_ms']
+    for row, latency in zip(result['pipeline_ratios'], result['latency']):
+        assert row['pipeline'] == latency['pipeline']
+        assert row['p50_over_compute'] == pytest.approx(latency['p50_ms'] / compute['p50_ms'])
+        assert row['targets_met'] == {}       # judged at 1280x720 only
 
 
 def test_bench_matcher_refuses_a_missing_profile(commands, capsys, tmp_path):
