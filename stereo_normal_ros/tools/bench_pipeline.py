@@ -154,8 +154,9 @@ def through_pipeline(parameters_file, log_folder, infos, messages, frames, rate_
         first = time.perf_counter() + period
         for frame in range(frames):
             due = first + frame * period
+            # Spinning returns at each callback: the points are taken as they come.
             while (now := time.perf_counter()) < due:
-                pipeline.executor.spin_once(timeout_sec=min(due - now, 0.002))
+                pipeline.executor.spin_once(timeout_sec=due - now)
             key = divmod((frame + 1) * 10 ** 7 + 10 ** 9, 10 ** 9)
             for message in messages.values():
                 message.header.stamp.sec, message.header.stamp.nanosec = key

@@ -45,7 +45,10 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
         assert row['size'] == '741x500' and row['encoding'] == 'rgb8' and row['rate_hz'] == 30.0
         assert row['frames'] == row['received'] == 3 and row['pairs'] > 300
         assert row['profile'].endswith('fastdds_large_images.xml')
-        assert 0 < row['to_pairs_p50_ms'] <= row['p50_ms'] <= row['p99_ms'] <= row['max_ms']
+        assert 0 < row['p50_ms'] <= row['p99_ms'] <= row['max_ms']
+        assert 0 < row['to_pairs_p50_ms']
+    # Two processes: the points come after the pairs (in one, the points go first).
+    assert result['latency'][0]['to_pairs_p50_ms'] <= result['latency'][0]['p50_ms']
     for row, latency in zip(result['pipeline_ratios'], result['latency']):
         assert row['pipeline'] == latency['pipeline']
         assert row['p50_over_compute'] == pytest.approx(latency['p50_ms'] / compute['p50_ms'])
