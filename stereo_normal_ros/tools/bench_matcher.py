@@ -230,6 +230,8 @@ def _command(args):
     except PipelineError as exc:
         print(f'bench-matcher FAILED: {exc}', file=sys.stderr)
         return 1
+    finally:
+        use_dds_profile(None)
     result['load_average'] = list(os.getloadavg())
     result['machine_facts'] = machine_facts()
     if args.json:

@@ -110,6 +110,23 @@ def test_settings_that_reach_other_machines_are_removed():
     assert domain == str(ros_env.claimed_domain().domain_id) != '88'
 
 
+def test_a_profile_the_tool_chose_is_kept_until_it_is_dropped(tmp_path):
+    profile = ros_env.default_dds_profile()
+    assert profile.name == 'fastdds_large_images.xml' and profile.is_file()
+    try:
+        assert ros_env.use_dds_profile(profile) == str(profile.resolve())
+        environ = {'FASTRTPS_DEFAULT_PROFILES_FILE': 'robot.xml'}
+        ros_env.configure_ros_environment(environ)
+        assert environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(profile.resolve())
+        with pytest.raises(FileNotFoundError, match='no Fast DDS profile at'):
+            ros_env.use_dds_profile(tmp_path / 'none.xml')
+    finally:
+        assert ros_env.use_dds_profile('') == ''
+    environ = {'FASTRTPS_DEFAULT_PROFILES_FILE': 'robot.xml'}
+    ros_env.configure_ros_environment(environ)
+    assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in environ
+
+
 def test_foreign_participants_are_seen_at_once_by_their_ports(tmp_path):
     domain = next(d for d in ros_env.DOMAIN_IDS if ros_env.domain_is_free(d))
     port = 7410 + 250 * domain + 2 * 3
