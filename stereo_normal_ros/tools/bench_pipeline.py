@@ -32,6 +32,7 @@ import os
 import pathlib
 import tempfile
 import time
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -45,11 +46,11 @@ _WARM_UP_FRAMES = 3
 _DRAIN_TIMEOUT_S = 10.0
 
 
-def _stamp(message, stamp_ns):
+def _stamp(message: object, stamp_ns: int) -> None:
     message.header.stamp.sec, message.header.stamp.nanosec = divmod(int(stamp_ns), 10 ** 9)
 
 
-def _percentiles(seconds):
+def _percentiles(seconds: Sequence[float]) -> dict:
     ms = 1e3 * np.asarray(seconds, dtype=np.float64)
     if ms.size == 0:
         return {'p50_ms': None, 'p99_ms': None, 'max_ms': None}
@@ -57,7 +58,8 @@ def _percentiles(seconds):
             'max_ms': float(ms.max())}
 
 
-def compute(parameters_file, infos, messages, frames):
+def compute(parameters_file: pathlib.Path, infos: Mapping[str, object],
+            messages: Mapping[str, object], frames: int) -> dict:
     """
     Time the pipeline's work in this process: images in, serialized points out.
 
@@ -130,8 +132,9 @@ def compute(parameters_file, infos, messages, frames):
     return {'frames': frames, **_percentiles(times), 'pairs': int(np.median(pairs))}
 
 
-def through_pipeline(parameters_file, log_folder, infos, messages, frames, rate_hz,
-                     single_process):
+def through_pipeline(parameters_file: pathlib.Path, log_folder: pathlib.Path,
+                     infos: Mapping[str, object], messages: Mapping[str, object],
+                     frames: int, rate_hz: float, single_process: bool) -> dict:
     """
     Time frames sent at ``rate_hz`` through a pipeline of subprocesses, image to points.
 
@@ -183,7 +186,8 @@ def through_pipeline(parameters_file, log_folder, infos, messages, frames, rate_
             'to_pairs_p50_ms': _percentiles(to_pairs)['p50_ms']}
 
 
-def run(frame_sets, frames, rate_hz=30.0, encoding='rgb8'):
+def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
+        encoding: str = 'rgb8') -> dict:
     """
     Return the compute and both pipelines' latency of each frame set, in one run.
 
@@ -244,7 +248,8 @@ def run(frame_sets, frames, rate_hz=30.0, encoding='rgb8'):
     return result
 
 
-def pipeline_ratios(size, own, rows):
+def pipeline_ratios(size: str, own: Mapping[str, object],
+                    rows: Mapping[str, Mapping[str, object]]) -> list:
     """Return each pipeline's p50, p99 over the compute median, and the targets' verdicts."""
     ratios = []
     for name, row in rows.items():
@@ -266,11 +271,11 @@ def pipeline_ratios(size, own, rows):
     return ratios
 
 
-def _ms(value):
+def _ms(value: float | None) -> str:
     return '-' if value is None else f'{value:.1f}'
 
 
-def print_report(result, rate_hz, encoding):
+def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> None:
     """Print the compute, latency and ratio rows of :func:`run`."""
     profile = next((row['profile'] for row in result['latency']), '') or 'default Fast DDS'
     print(f'image-in to points-out at {rate_hz:g} Hz ({encoding} images, reliable; '

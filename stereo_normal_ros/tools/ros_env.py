@@ -451,7 +451,7 @@ def default_config_file():
     return _shipped_file('stereo_normal.yaml', 'parameter file')
 
 
-def default_dds_profile():
+def default_dds_profile() -> pathlib.Path:
     """
     Return the shipped Fast DDS profile, ``config/fastdds_large_images.xml``.
 
@@ -461,7 +461,7 @@ def default_dds_profile():
     return _shipped_file('fastdds_large_images.xml', 'Fast DDS profile')
 
 
-def _shipped_file(name, what):
+def _shipped_file(name: str, what: str) -> pathlib.Path:
     """Return ``config/<name>`` of the source tree, else of the installed share directory."""
     source = _PACKAGE_ROOT / 'config' / name
     if source.is_file():
