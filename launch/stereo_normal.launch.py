@@ -6,16 +6,23 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.substitutions import LaunchConfiguration
+from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
+from launch.conditions import IfCondition
+from launch.substitutions import (
+    AndSubstitution, LaunchConfiguration, NotEqualsSubstitution)
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
 
 def generate_launch_description():
     """Return the launch description: one node, parameters from ``params_file``."""
-    default_params = os.path.join(
-        get_package_share_directory('stereo_normal_ros'), 'config', 'stereo_normal.yaml')
+    share = get_package_share_directory('stereo_normal_ros')
+    default_params = os.path.join(share, 'config', 'stereo_normal.yaml')
+    default_profile = os.path.join(share, 'config', 'fastdds_large_images.xml')
+    fastdds_profile = LaunchConfiguration('fastdds_profile')
+    # 'none' (or '', which ros2 launch's command line cannot pass): no profile.
+    with_profile = IfCondition(AndSubstitution(NotEqualsSubstitution(fastdds_profile, ''),
+                                               NotEqualsSubstitution(fastdds_profile, 'none')))
     return LaunchDescription([
         DeclareLaunchArgument(
             'params_file', default_value=default_params,
@@ -33,16 +40,27 @@ def generate_launch_description():
         DeclareLaunchArgument(
             'log_level', default_value='info',
             description='logging level (debug, info, warn, error, fatal)'),
-        Node(
-            package='stereo_normal_ros',
-            executable='triangulation_node',
-            name='stereo_normal_triangulation',
-            namespace=LaunchConfiguration('namespace'),
-            parameters=[LaunchConfiguration('params_file'), {
-                'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'),
-                                               value_type=bool),
-                'autostart': ParameterValue(LaunchConfiguration('autostart'), value_type=bool)}],
-            ros_arguments=['--log-level', LaunchConfiguration('log_level')],
-            output='screen',
-        ),
+        DeclareLaunchArgument(
+            'fastdds_profile', default_value=default_profile,
+            description='Fast DDS XML profile of the node (default: the shipped '
+                        'large-image transports); none: Fast DDS defaults'),
+        # Scoped: the profile reaches the node, not the processes of a launch
+        # file that includes this one.
+        GroupAction(scoped=True, actions=[
+            SetEnvironmentVariable('FASTRTPS_DEFAULT_PROFILES_FILE', fastdds_profile,
+                                   condition=with_profile),
+            Node(
+                package='stereo_normal_ros',
+                executable='triangulation_node',
+                name='stereo_normal_triangulation',
+                namespace=LaunchConfiguration('namespace'),
+                parameters=[LaunchConfiguration('params_file'), {
+                    'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'),
+                                                   value_type=bool),
+                    'autostart': ParameterValue(LaunchConfiguration('autostart'),
+                                                value_type=bool)}],
+                ros_arguments=['--log-level', LaunchConfiguration('log_level')],
+                output='screen',
+            ),
+        ]),
     ])

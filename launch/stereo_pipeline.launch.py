@@ -6,17 +6,22 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.substitutions import LaunchConfiguration
+from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
+from launch.conditions import IfCondition, UnlessCondition
+from launch.substitutions import (
+    AndSubstitution, LaunchConfiguration, NotEqualsSubstitution)
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
 
 def generate_launch_description():
     """Return the launch description: images -> matcher -> triangulation -> points."""
-    default_params = os.path.join(
-        get_package_share_directory('stereo_normal_ros'), 'config', 'stereo_normal.yaml')
+    share = get_package_share_directory('stereo_normal_ros')
+    default_params = os.path.join(share, 'config', 'stereo_normal.yaml')
+    default_profile = os.path.join(share, 'config', 'fastdds_large_images.xml')
     params_file = LaunchConfiguration('params_file')
+    fastdds_profile = LaunchConfiguration('fastdds_profile')
+    single_process = LaunchConfiguration('single_process')
     cameras = ('left', 'right', 'top')
     arguments = [
         DeclareLaunchArgument(
@@ -45,11 +50,6 @@ def generate_launch_description():
         DeclareLaunchArgument(
             'sync_tolerance_s', default_value='0.0',
             description='0: identical stamps pair; > 0: nearest stamps within this many s')]
-    streams = {
-        'image_transport': LaunchConfiguration('image_transport'),
-        'rectify': ParameterValue(LaunchConfiguration('rectify'), value_type=bool),
-        'sync_tolerance_s': ParameterValue(LaunchConfiguration('sync_tolerance_s'),
-                                           value_type=float)}
     for camera in cameras:
         arguments += [
             DeclareLaunchArgument(
@@ -61,27 +61,50 @@ def generate_launch_description():
             DeclareLaunchArgument(
                 f'{camera}_camera_info', default_value=f'/{camera}/camera_info',
                 description=f'camera info topic of camera {camera}')]
-    info_remappings = [(f'{camera}/camera_info', LaunchConfiguration(f'{camera}_camera_info'))
-                       for camera in cameras]
+    arguments += [
+        DeclareLaunchArgument(
+            'single_process', default_value='false',
+            description='true: both nodes in one process (stereo_pipeline_node), the pairs '
+                        'passed in memory; keypoint_pairs is still published'),
+        DeclareLaunchArgument(
+            'fastdds_profile', default_value=default_profile,
+            description='Fast DDS XML profile of the processes started here (default: the '
+                        'shipped large-image transports); none: Fast DDS defaults')]
+    streams = {
+        'image_transport': LaunchConfiguration('image_transport'),
+        'rectify': ParameterValue(LaunchConfiguration('rectify'), value_type=bool),
+        'sync_tolerance_s': ParameterValue(LaunchConfiguration('sync_tolerance_s'),
+                                           value_type=float)}
     # What both nodes take besides the parameter file.
     lifecycle = {
         'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'), value_type=bool),
         'autostart': ParameterValue(LaunchConfiguration('autostart'), value_type=bool)}
     namespace = LaunchConfiguration('namespace')
     ros_arguments = ['--log-level', LaunchConfiguration('log_level')]
-    return LaunchDescription(arguments + [
+    image_remappings = [(f'{camera}/image_rect', LaunchConfiguration(f'{camera}_image'))
+                        for camera in cameras] + [
+        (f'{camera}/image_raw', LaunchConfiguration(f'{camera}_image_raw'))
+        for camera in cameras]
+    info_remappings = [(f'{camera}/camera_info', LaunchConfiguration(f'{camera}_camera_info'))
+                       for camera in cameras]
+    # 'none' (or '', which ros2 launch's command line cannot pass): no profile.
+    with_profile = IfCondition(AndSubstitution(NotEqualsSubstitution(fastdds_profile, ''),
+                                               NotEqualsSubstitution(fastdds_profile, 'none')))
+    # Scoped: the profile reaches the processes started here, not those of
+    # a launch file that includes this one.
+    return LaunchDescription(arguments + [GroupAction(scoped=True, actions=[
+        SetEnvironmentVariable('FASTRTPS_DEFAULT_PROFILES_FILE', fastdds_profile,
+                               condition=with_profile),
         Node(
             package='stereo_normal_ros',
             executable='stereo_matcher_node',
             name='stereo_keypoint_matcher',
             namespace=namespace,
             parameters=[params_file, lifecycle, streams],
-            remappings=[(f'{camera}/image_rect', LaunchConfiguration(f'{camera}_image'))
-                        for camera in cameras] +
-            [(f'{camera}/image_raw', LaunchConfiguration(f'{camera}_image_raw'))
-             for camera in cameras] + info_remappings,
+            remappings=image_remappings + info_remappings,
             ros_arguments=ros_arguments,
             output='screen',
+            condition=UnlessCondition(single_process),
         ),
         Node(
             package='stereo_normal_ros',
@@ -92,5 +115,17 @@ def generate_launch_description():
             remappings=info_remappings,
             ros_arguments=ros_arguments,
             output='screen',
+            condition=UnlessCondition(single_process),
         ),
-    ])
+        # Both nodes keep their own names: a name here would rename both.
+        Node(
+            package='stereo_normal_ros',
+            executable='stereo_pipeline_node',
+            namespace=namespace,
+            parameters=[params_file, lifecycle, streams],
+            remappings=image_remappings + info_remappings,
+            ros_arguments=ros_arguments,
+            output='screen',
+            condition=IfCondition(single_process),
+        ),
+    ])])

@@ -116,6 +116,7 @@ class FrameMatcher:
         self._counts = reporter.counts
         self._publish_pairs = publish_pairs
         self._publish_tracks = publish_tracks
+        self._pair_consumers: list = []
         self._last: dict = {}
         self.principal_points: dict[str, Any] = dict.fromkeys(self._names)
         self.rectifiers = {camera: Rectifier() for camera in self._names} \
@@ -147,6 +148,16 @@ class FrameMatcher:
         self.config = config
         self._matchers = {camera: StereoMatcher(config.matcher) for camera in self._names}
         self._track_settings = track_settings(config)
+
+    def add_pairs_consumer(self, consume: Callable[[object], None]) -> None:
+        """
+        Hand every ``keypoint_pairs`` cloud to ``consume`` too, before it is published.
+
+        For a consumer in this process (the triangulation node's pair path in
+        the single-process pipeline, :mod:`stereo_normal_ros.ros.pipeline_node`):
+        it gets the PointCloud2 itself, never serialized.
+        """
+        self._pair_consumers.append(consume)
 
     def shut_down(self) -> None:
         """Finish the frame being matched, then stop the matching and detection threads."""
@@ -265,6 +276,8 @@ class FrameMatcher:
         self._counts['pairs_published'] += len(matches)
         if len(matches) == 0:
             self._counts['frames_without_matches'] += 1
+        for consume in self._pair_consumers:
+            consume(cloud)
         self._publish_pairs(cloud)
         stamp = header.stamp
         self.stream.published(stamp.sec * 1_000_000_000 + stamp.nanosec)

@@ -26,7 +26,7 @@ what both nodes share is :class:`~stereo_normal_ros.ros.node_base.NodeShell`.
 """
 
 import sys
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
@@ -50,7 +50,16 @@ class MatcherNode(NodeShell):
         super().__init__(NODE_NAME, PARAMETERS, drop_noun='frame', **kwargs)
         # Built by configure, released by cleanup.
         self.matching: Any = None
+        # In-process consumers of the pairs (ros/pipeline_node.py), kept
+        # across cleanup and configure.
+        self._pair_consumers: list = []
         self.start()
+
+    def add_pairs_consumer(self, consume: Callable[[Any], None]) -> None:
+        """Hand every ``keypoint_pairs`` cloud to ``consume`` too (see FrameMatcher's)."""
+        self._pair_consumers.append(consume)
+        if self.matching is not None:
+            self.matching.add_pairs_consumer(consume)
 
     def configure(self, values: Mapping[str, Any]) -> None:
         """Build the matcher, its publishers and subscriptions; raise to fail."""
@@ -67,6 +76,8 @@ class MatcherNode(NodeShell):
             self._pairs_pub.publish,
             self._tracks_pub.publish if self._tracks_pub is not None else None,
             clock_ns=lambda: self.get_clock().now().nanoseconds)
+        for consume in self._pair_consumers:
+            self.matching.add_pairs_consumer(consume)
         # Images: reliable (large messages over a best-effort transport get
         # lost); `qos_overrides.<topic>.subscription.*` parameters change it.
         image_depth = int(values['image_qos_depth'])
