@@ -288,7 +288,7 @@ def _argument_defaults(path):
 
 def test_both_launch_files_take_the_lifecycle_arguments_with_the_same_defaults():
     single, pipeline = (_argument_defaults(p) for p in (LAUNCH_FILE, PIPELINE_LAUNCH_FILE))
-    assert list(single) == LIFECYCLE_ARGUMENTS
+    assert list(single) == LIFECYCLE_ARGUMENTS + ['fastdds_profile']
     assert list(pipeline)[:5] == LIFECYCLE_ARGUMENTS
     assert {k: pipeline[k] for k in LIFECYCLE_ARGUMENTS} == single
     assert single['autostart'] == "'true'" and single['use_sim_time'] == "'false'"

@@ -17,8 +17,9 @@ inspection. The points are those of the two-process pipeline, bit for bit.
 Everything else (camera info, ``keypoint_tracks``, services, parameters,
 ``/diagnostics``) is each node's own, as in two processes.
 
-One executor thread runs both nodes' callbacks: the pair path is never
-entered from two threads at once. Both nodes read their sections of the
+One executor thread runs both nodes' callbacks; the matcher matches in a
+thread of its own and posts each pair cloud to that executor thread, so the
+pair path is never entered from two threads at once. Both nodes read their sections of the
 same parameter file; a ``__node`` remapping would rename both, so the
 launch file gives this process no node name.
 """
@@ -38,10 +39,15 @@ PIPELINE_NAME = 'stereo_pipeline'
 
 def connect(matcher: MatcherNode, triangulation: TriangulationNode) -> None:
     """Hand the matcher's ``keypoint_pairs`` clouds to the triangulation node's pair path."""
-    def on_pairs(cloud: object) -> None:
+    def answer(cloud: object) -> None:
         # As its keypoint_pairs subscription would: only while it is active.
         if triangulation.active:
             triangulation.reporter.guarded(triangulation.pairs.on_keypoints, cloud)
+
+    def on_pairs(cloud: object) -> None:
+        # The matcher matches in a thread of its own: the pair path runs in
+        # the executor's thread, as every other callback of the node.
+        triangulation.post(lambda: answer(cloud))
     matcher.add_pairs_consumer(on_pairs)
 
 

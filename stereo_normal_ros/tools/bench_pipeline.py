@@ -108,7 +108,6 @@ def compute(parameters_file: pathlib.Path, infos: Mapping[str, object],
             for name, info in infos.items():
                 publishers[name].publish(info)
             executor.spin_once(timeout_sec=0.05)
-        executor.shutdown(timeout_sec=1.0)
         counts = triangulation.reporter.counts
         times, pairs = [], []
         for frame in range(frames + _WARM_UP_FRAMES):
@@ -119,9 +118,14 @@ def compute(parameters_file: pathlib.Path, infos: Mapping[str, object],
             started = time.perf_counter()
             for name, message in messages.items():
                 matcher.matching.on_image(message, name)
+            # The matcher's thread matches; the executor's answers the pairs.
+            end = time.monotonic() + 60.0
+            while counts['messages_published'] != published + 1:
+                if time.monotonic() > end:
+                    raise OSError(f'the in-process pipeline gave no points for frame {frame} '
+                                  'in 60 s')
+                executor.spin_once(timeout_sec=0.001)
             elapsed = time.perf_counter() - started
-            if counts['messages_published'] != published + 1:
-                raise OSError(f'the in-process pipeline gave no points for frame {frame}')
             if frame >= _WARM_UP_FRAMES:
                 times.append(elapsed)
                 pairs.append(counts['pairs_received'] - received)

@@ -208,12 +208,12 @@ def test_right_stamps_5_ms_late_pair_within_a_10_ms_tolerance_and_not_with_none(
         assert pipeline.matcher.matching.worker.idle(10.0)
         counts = pipeline.matcher.counts()
         pending = pipeline.matcher.matching.sync.pending
+        # What the pairing state says (for the silent-stall diagnostics).
+        stamps = dict(pipeline.matcher.matching.stream.last_stamps)
     finally:
         pipeline.close()
     assert counts.get('frames_published', 0) == 0 and pipeline.count('keypoint_pairs') == 0
     assert counts.get('frame_sets', 0) == 0 and pending == 2 * frames   # none pairs
-    # What the pairing state says (for the silent-stall diagnostics).
-    stamps = pipeline.matcher.matching.stream.last_stamps
     assert stamps['right'] - stamps['left'] == 5_000_000
 
 
