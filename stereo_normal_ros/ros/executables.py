@@ -16,6 +16,7 @@ the functions below, after the handler is in place.
 
 import os
 import signal
+import sys
 
 
 def _exit_at_once(signum: int, frame: object) -> None:
@@ -33,13 +34,27 @@ def install_early_signal_handlers() -> None:
 install_early_signal_handlers()
 
 
+def exit_now(code: int) -> None:
+    """
+    End the process with ``code`` once the node is shut down, without the interpreter's teardown.
+
+    The node has destroyed itself and shut rclpy down by then. What is left
+    is Python's finalisation (hundreds of modules, numba's and LLVM's among
+    them: up to a second on a busy machine) and, early in a run, a kernel
+    compilation in a daemon thread: neither may delay the exit.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def triangulation_node() -> int:
     """Run the triangulation node (executable ``triangulation_node``)."""
     from stereo_normal_ros.ros.triangulation_node import main
-    return main()
+    exit_now(main())
 
 
 def stereo_matcher_node() -> int:
     """Run the keypoint matcher node (executable ``stereo_matcher_node``)."""
     from stereo_normal_ros.ros.matcher_node import main
-    return main()
+    exit_now(main())

@@ -26,6 +26,8 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
+from stereo_normal_ros.core.kernels import matching as matching_kernels, NUMBA_UNAVAILABLE
+from stereo_normal_ros.core.kernels.warmup import BackgroundWarmUp
 from stereo_normal_ros.ros.frame_matching import FrameMatcher, PAIR_FIELDS
 from stereo_normal_ros.ros.matcher_config import (
     matcher_config_from_parameters, MatcherNodeConfig, NODE_NAME, PARAMETERS)
@@ -40,6 +42,7 @@ class MatcherNode(NodeShell):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__(NODE_NAME, PARAMETERS, drop_noun='frame', **kwargs)
+        self.kernel_warm_up = None
         config = matcher_config_from_parameters(self.parameter_values())
         depth = int(self.value('keypoint_qos_depth'))
         reliable = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
@@ -97,14 +100,43 @@ class MatcherNode(NodeShell):
     def _publish_diagnostics(self) -> None:
         self.publish_report(self.matching.report())
 
+    def start_kernel_warm_up(self) -> None:
+        """Compile (or load) the matching kernels in the background; numpy matches meanwhile."""
+        if NUMBA_UNAVAILABLE:
+            self.reporter.warn(NUMBA_UNAVAILABLE)
+            return
+        self.reporter.info('kernels: the numpy kernels match while the numba kernels compile, '
+                           'or load from the cache, in the background')
+
+        def warm_up() -> None:
+            report = matching_kernels.warm_up()
+            how = 'loaded from cache' if report['loaded_from_cache'] else 'compiled'
+            self.reporter.info(f'matching kernels: numba {report["version"]}, {how} in '
+                               f'{report["seconds"]:.2f} s')
+
+        def ready(seconds: float) -> None:
+            self.reporter.info(
+                f'kernels: switched from numpy to numba after {seconds:.2f} s; numpy matched '
+                f'{self.reporter.counts["frames_published"]} frames')
+
+        self.kernel_warm_up = BackgroundWarmUp(
+            [('matching', warm_up)], ready,
+            lambda name, exc: self.reporter.warn(
+                f'the numba {name} kernels failed ({exc!r}); the numpy kernels match on'))
+        self.kernel_warm_up.start()
+
     def shut_down(self) -> None:
-        """Stop the detection threads."""
+        """Stop the detection threads (and give the kernels' warm-up up)."""
+        if self.kernel_warm_up is not None:
+            self.kernel_warm_up.cancel()
         self.matching.shut_down()
 
 
 def main(args: Sequence[str] | None = None) -> int:
     """Run the node until shutdown (``ros2 run stereo_normal_ros stereo_matcher_node``)."""
-    return run_node(MatcherNode, NODE_NAME, args=args)
+    # The kernels compile in the background: numpy matches the first frames.
+    return run_node(MatcherNode, NODE_NAME, args=args,
+                    prepare=lambda node: node.start_kernel_warm_up())
 
 
 if __name__ == '__main__':

@@ -65,7 +65,8 @@ class NodeShell(Node):
                  drop_noun: str = 'message', **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
         self.default_name = node_name
-        self.reporter = Reporter(self.get_logger(), drop_noun=drop_noun)
+        self.reporter = Reporter(self.get_logger(), drop_noun=drop_noun, alive=self.context.ok,
+                                 name=self.get_logger().name)
         self.declared = declare_specs(self, specs)
         self.camera_names = tuple(self.value('camera_names') or ())
         self._staged = None

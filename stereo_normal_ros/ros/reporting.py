@@ -13,8 +13,9 @@ a node's ``/diagnostics`` status says; the node shell turns it into a
 import collections
 from dataclasses import dataclass, field
 import math
+import sys
 import time
-from typing import Callable, Protocol
+from typing import Callable, Optional, Protocol
 
 __all__ = ['DiagnosticReport', 'ERROR', 'LOG_THROTTLE_S', 'Logger', 'OK', 'Reporter', 'WARN',
            'shutdown_line']
@@ -70,6 +71,12 @@ class Reporter:
         Where the lines go.
     drop_noun : str
         What a dropped input is called in the log ('message', 'frame').
+    alive : callable, optional
+        Returns whether the logger may still be used (an rclpy context's
+        ``ok``): once it is shut down, /rosout is gone, and the lines go to
+        stderr in the console's format instead. None: always.
+    name : str, optional
+        The logger's name for those stderr lines.
 
     Attributes
     ----------
@@ -78,23 +85,42 @@ class Reporter:
 
     """
 
-    def __init__(self, logger: Logger, *, drop_noun: str = 'message') -> None:
+    def __init__(self, logger: Logger, *, drop_noun: str = 'message',
+                 alive: Optional[Callable[[], bool]] = None, name: str = '') -> None:
         self.logger = logger
         self.counts = collections.Counter()
         self._drop_noun = drop_noun
         self._last_warned = {}
+        self._alive = alive
+        self._name = name
+
+    def is_alive(self) -> bool:
+        """Return whether the logger (and the node's context) may still be used."""
+        return self._alive is None or bool(self._alive())
+
+    def _stderr(self, severity: str, text: str) -> None:
+        print(f'[{severity}] [{time.time():.9f}] [{self._name}]: {text}', file=sys.stderr)
 
     def info(self, text: str) -> None:
         """Log ``text`` at info level."""
-        self.logger.info(text)
+        if self.is_alive():
+            self.logger.info(text)
+        else:
+            self._stderr('INFO', text)
 
     def warn(self, text: str) -> None:
         """Log ``text`` at warning level."""
-        self.logger.warn(text)
+        if self.is_alive():
+            self.logger.warn(text)
+        else:
+            self._stderr('WARN', text)
 
     def error(self, text: str) -> None:
         """Log ``text`` at error level."""
-        self.logger.error(text)
+        if self.is_alive():
+            self.logger.error(text)
+        else:
+            self._stderr('ERROR', text)
 
     def warn_throttled(self, key: str, text: str, *, error: bool = False) -> None:
         """Log ``text`` at most once per :data:`LOG_THROTTLE_S` per ``key``."""
@@ -103,7 +129,9 @@ class Reporter:
             return
         self._last_warned[key] = now
         # Two call sites: rclpy refuses two severities from one.
-        if error:
+        if not self.is_alive():
+            self._stderr('ERROR' if error else 'WARN', text)
+        elif error:
             self.logger.error(text)
         else:
             self.logger.warn(text)
@@ -119,11 +147,16 @@ class Reporter:
         Run a subscription callback; count and log what goes wrong, never raise.
 
         The line names the callback as the node's own (``_on_keypoints``
-        for a handler's ``on_keypoints``).
+        for a handler's ``on_keypoints``). A callback that fails because the
+        node is shutting down (its context is gone: publishing raises) is the
+        shutdown, not an error: counted as ``interrupted_by_shutdown``, no line.
         """
         try:
             callback(*args)
         except Exception as exc:    # noqa: B902 - a message must never kill the node
+            if not self.is_alive():
+                self.counts['interrupted_by_shutdown'] += 1
+                return
             self.counts['dropped.internal_error'] += 1
             name = '_' + callback.__name__.lstrip('_')
             self.warn_throttled(f'internal_error.{name}', f'{name} failed: {exc!r}',

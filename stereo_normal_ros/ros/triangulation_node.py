@@ -39,6 +39,7 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_srvs.srv import Trigger
 
 from stereo_normal_ros.core.kernels import NUMBA_UNAVAILABLE
+from stereo_normal_ros.core.kernels.warmup import BackgroundWarmUp
 from stereo_normal_ros.ros.correction_service import CorrectionService
 from stereo_normal_ros.ros.node_base import NodeShell
 from stereo_normal_ros.ros.pair_path import PairPath, POINT_FIELDS
@@ -59,6 +60,7 @@ class TriangulationNode(NodeShell):
 
     def __init__(self, *, warm_up_kernel: bool = True, **kwargs: object) -> None:
         super().__init__(NODE_NAME, PARAMETERS, **kwargs)
+        self.kernel_warm_up = None
         values = self.parameter_values()
         config = config_from_parameters(values)
         reporter = self.reporter
@@ -130,6 +132,25 @@ class TriangulationNode(NodeShell):
             return
         self.warm_up_tracks_kernel()
         self.pairs.warm_up()
+
+    def start_kernel_warm_up(self) -> None:
+        """Compile (or load) the kernels in the background; numpy answers meanwhile."""
+        if NUMBA_UNAVAILABLE:
+            self.reporter.warn(NUMBA_UNAVAILABLE)
+            return
+        self.reporter.info('kernels: the numpy kernels answer while the numba kernels '
+                           'compile, or load from the cache, in the background')
+        self.kernel_warm_up = BackgroundWarmUp(
+            [('tracks', self.warm_up_tracks_kernel), ('pairs', self.pairs.warm_up)],
+            self._kernels_ready)
+        self.kernel_warm_up.start()
+
+    def _kernels_ready(self, seconds: float) -> None:
+        counts = self.reporter.counts
+        self.reporter.info(
+            f'kernels: switched from numpy to numba after {seconds:.2f} s; numpy answered '
+            f'{counts["messages_published"]} points and '
+            f'{counts["track_messages_published"]} track_points messages')
 
     def warm_up_tracks_kernel(self) -> None:
         """Compile the tracks kernel, or load it from numba's cache, before the first track."""
@@ -274,7 +295,9 @@ class TriangulationNode(NodeShell):
         self.publish_report(self.report())
 
     def shut_down(self) -> None:
-        """Stop the workers (the correction, a file's load)."""
+        """Stop the workers (the correction, a file's load, the kernels' warm-up)."""
+        if self.kernel_warm_up is not None:
+            self.kernel_warm_up.cancel()
         self.correction.cancel()
         self.marks.cancel()
 
@@ -283,10 +306,10 @@ def main(args: Sequence[str] | None = None) -> int:
     """Run the node until shutdown (``ros2 run stereo_normal_ros triangulation_node``)."""
     def make_node() -> TriangulationNode:
         return TriangulationNode(warm_up_kernel=False)
-    # The kernel is warmed up once the node exists: a signal during a first
-    # compilation (seconds) is then a clean shutdown of a node that exists.
+    # The kernels compile in the background once the node exists; the numpy
+    # kernels answer from the first message on.
     return run_node(make_node, NODE_NAME, args=args,
-                    prepare=lambda node: node.warm_up_kernel())
+                    prepare=lambda node: node.start_kernel_warm_up())
 
 
 if __name__ == '__main__':

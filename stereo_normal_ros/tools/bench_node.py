@@ -33,6 +33,13 @@ Everything runs on localhost DDS (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``)
 in a free domain the command chooses (never the exported ``ROS_DOMAIN_ID``)
 and says in its first line; the SUT subprocesses keep it.
 
+``python -m stereo_normal_ros bench-node --startup [--json]``
+
+The node's start-up, cold (empty numba cache) and warm: the seconds from the
+subscription's match to the first answer and the messages lost of a 20 Hz
+stream (:mod:`stereo_normal_ros.tools.bench_startup`); exit code 1 when a
+message was lost.
+
 ``python -m stereo_normal_ros soak-node [--messages M] [--pairs N] [--rate HZ] [--json]``
 
 Publishes M keypoint clouds of N pairs (default 10,000 of 10,000) to the
@@ -110,6 +117,10 @@ def register(subparsers):
                         help='instead of the comparison, run both under cProfile and print '
                         'where the time goes per message (take, read, triangulate and '
                         'validate, build, publish, executor)')
+    parser.add_argument('--startup', action='store_true',
+                        help='instead, start the node cold (empty numba cache) and warm with '
+                        'a 20 Hz stream from its subscription on; print the time to the '
+                        'first answer and the messages lost')
     parser.add_argument('--json', action='store_true', help='print the rows as JSON')
     parser.set_defaults(func=_run_bench_command)
 
@@ -151,6 +162,8 @@ def _say_domain(command, json_output):
 
 def _run_bench_command(args):
     _say_domain('bench-node', args.json)
+    if args.startup:
+        return _run_startup(args)
     if args.profile:
         try:
             rows = profile(args.pairs, messages=args.messages, window=args.window,
@@ -172,6 +185,17 @@ def _run_bench_command(args):
         print(format_table(rows), flush=True)
     lost = sum(row['relay_lost'] + row['node_lost'] for row in rows)
     return 1 if lost else 0
+
+
+def _run_startup(args):
+    from stereo_normal_ros.tools.bench_startup import format_startup, startup
+    try:
+        rows = startup(log=None)
+    except BenchError as exc:
+        print(f'bench-node FAILED: {exc}', file=sys.stderr, flush=True)
+        return 1
+    print(json.dumps(rows, indent=1) if args.json else format_startup(rows), flush=True)
+    return 1 if any(row['lost'] or row['first_answer_s'] is None for row in rows) else 0
 
 
 def _run_soak_command(args):

@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     'stereo_normal_ros.tools.demo',
     'stereo_normal_ros.tools.bench_node',
     'stereo_normal_ros.tools.bench_matcher',
+    'stereo_normal_ros.tools.sigint_probe',
 )
 
 

@@ -377,27 +377,27 @@ def test_ctrl_c_while_the_kernels_compile_at_a_first_start_is_quiet(tmp_path):
          '--params-file',
          str(CONFIG)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         start_new_session=True)
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    probe = rclpy.create_node('start_probe', context=context)
+    seen = []
     try:
-        deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and process.poll() is None:
-            if 'stereo_normal_triangulation' in probe.get_node_names():
+        # Wait for the line that says the kernels compile in the background.
+        for line in iter(process.stdout.readline, b''):
+            seen.append(line)
+            if b'the numba kernels compile' in line:
                 break
-            time.sleep(0.02)
-        # The node exists and is still starting: interrupt it now.
         os.killpg(process.pid, signal.SIGINT)
+        signalled = time.monotonic()
         out, _ = process.communicate(timeout=60)
+        exit_s = time.monotonic() - signalled
     finally:
         if process.poll() is None:
             process.kill()
-        probe.destroy_node()
-        rclpy.try_shutdown(context=context)
+    out = b''.join(seen) + out
     text = out.decode('utf-8', 'replace')
-    assert 'tracks kernel: numba' in text and 'compiled in' in text, text
+    # The compilation never delays the exit: it is left unfinished.
+    assert 'the numba kernels compile' in text and 'compiled in' not in text, text
+    assert exit_s < 5.0, (exit_s, text)
     assert process.returncode == 0, text
-    assert 'Traceback' not in text, text
+    assert 'Traceback' not in text and 'Failed to publish log message' not in text, text
 
 
 def test_a_numba_failure_at_start_up_leaves_the_tracks_on_the_numpy_kernel(harness,

@@ -157,3 +157,18 @@ def test_soak_exit_code_carries_the_verdict(commands, monkeypatch, capsys, chang
     out, err = capsys.readouterr()
     assert json.loads(out)['rss_flat'] == _soak_result(**changes)['rss_flat']
     assert err.splitlines()[0].startswith('soak-node: ROS_DOMAIN_ID ')
+
+
+def test_bench_node_startup_answers_a_cold_start_within_two_seconds_and_loses_nothing(
+        commands, capsys):
+    # Cold: an empty numba cache, the kernels compile in the background for
+    # seconds meanwhile; warm: the cache the cold run filled.
+    assert cli.main(['bench-node', '--startup', '--json']) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [row['run'] for row in rows] == ['cold', 'warm']
+    for row in rows:
+        assert row['first_answer_s'] is not None and row['first_answer_s'] < 2.0, row
+        assert row['sent'] > 0 and row['lost'] == 0, row
+    cold, warm = rows
+    assert cold['compiled'] and not warm['compiled']
+    assert cold['numba_after_s'] > warm['numba_after_s']

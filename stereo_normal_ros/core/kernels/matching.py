@@ -13,11 +13,15 @@ pixels, combined into the score by the same float64 operations in the
 same order in both.
 """
 
+import time
+from typing import Any, Dict
+
 import numpy as np
 
-from stereo_normal_ros.core.kernels.runtime import backend_or_default, jit, numba
+from stereo_normal_ros.core.kernels.runtime import (
+    backend_or_default, jit, numba, numpy_report, read_only, warm_up_report)
 
-__all__ = ['correlation_scores', 'pair_hamming_distances']
+__all__ = ['correlation_scores', 'pair_hamming_distances', 'warm_up']
 
 _M1 = np.uint64(0x5555555555555555)
 _M2 = np.uint64(0x3333333333333333)
@@ -204,3 +208,30 @@ if numba is not None:
     _scores_compiled = jit(_scores_loop)
 else:
     _hamming_compiled = _score_compiled = _scores_compiled = None
+
+
+def warm_up() -> Dict[str, Any]:
+    """
+    Compile, or load from numba's cache, the matcher's kernels for the inputs it passes.
+
+    Returns
+    -------
+    dict
+        ``backend``, ``seconds`` taken, and for numba ``version``,
+        ``loaded_from_cache`` (True when nothing had to be compiled) and
+        ``cache_error`` (why nothing is cached, or None).
+
+    """
+    start = time.perf_counter()
+    if numba is None:
+        return numpy_report()
+    words = np.zeros((2, 4), dtype=np.uint64)
+    index = np.zeros(2, dtype=np.int64)
+    pair_hamming_distances(words, words, index, index, backend='numba')
+    gray = np.zeros((16, 32), dtype=np.uint8)
+    row = np.full(1, 8, dtype=np.int64)
+    column = np.full(1, 16, dtype=np.int64)
+    # Images arrive as writeable arrays or as read-only views of a message's buffer.
+    for image in (gray, read_only(gray)):
+        correlation_scores(image, image, row, column, column, 2, 2, backend='numba')
+    return warm_up_report(start, (_hamming_compiled, _scores_compiled))

@@ -649,6 +649,7 @@ def warm_up() -> Dict[str, Any]:
     for dtype in (np.float32, np.float64):
         pairs = np.array([[10.0, 0.0, 0.0, 0.0], [12.0, 1.0, 2.0, 1.0]], dtype=dtype)
         for threads in (1, 2):
-            triangulate_records(kernel, pairs, out, threads=threads)
-            triangulate_records(kernel, pairs, out, valid_out=valid, threads=threads)
+            triangulate_records(kernel, pairs, out, threads=threads, backend='numba')
+            triangulate_records(kernel, pairs, out, valid_out=valid, threads=threads,
+                                backend='numba')
     return warm_up_report(start, (_records_serial,))

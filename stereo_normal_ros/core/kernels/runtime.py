@@ -30,7 +30,7 @@ else:
 
 __all__ = ['BACKENDS', 'NUMBA_UNAVAILABLE', 'ThreadScratch', 'backend_or_default', 'cache_error',
            'default_backend', 'describe', 'float32_limit', 'jit', 'numba', 'numpy_report',
-           'read_only', 'require_numba', 'run_in_two_threads', 'warm_up_report']
+           'read_only', 'require_numba', 'run_in_two_threads', 'serve_numpy', 'warm_up_report']
 
 #: Implementations of a kernel: both compute the same bytes.
 BACKENDS = ('numba', 'numpy')
@@ -73,9 +73,31 @@ def describe(array: object) -> str:
     return f'{array.dtype} {array.shape} ({layout})'
 
 
+# Background warm-ups still running (core/kernels/warmup.py): while any is,
+# the default is the numpy reference, so that nobody waits for a compiler.
+_NUMPY_HOLDS: List[object] = []
+_HOLDS_LOCK = threading.Lock()
+
+
+def serve_numpy(token: object, hold: bool) -> None:
+    """
+    Make the default backend numpy while ``token`` holds it (``hold=False`` releases).
+
+    A background warm-up holds it while it compiles: every call that asks
+    for no backend in particular then runs the numpy reference (the same
+    bytes) instead of compiling in its own thread. An explicit
+    ``backend='numba'`` is unaffected.
+    """
+    with _HOLDS_LOCK:
+        if hold and token not in _NUMPY_HOLDS:
+            _NUMPY_HOLDS.append(token)
+        elif not hold and token in _NUMPY_HOLDS:
+            _NUMPY_HOLDS.remove(token)
+
+
 def default_backend() -> str:
     """Return the kernel used when none is asked for: 'numba', else 'numpy'."""
-    return 'numba' if numba is not None else 'numpy'
+    return 'numba' if numba is not None and not _NUMPY_HOLDS else 'numpy'
 
 
 def backend_or_default(backend: Optional[str]) -> str:

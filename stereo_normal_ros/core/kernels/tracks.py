@@ -743,6 +743,7 @@ def warm_up(camera_counts: Iterable[int] = (3,),
         out = np.empty((2, 5), dtype=np.float32)
         for dtype in dtypes:
             tracks = np.zeros((2, int(n), 2), dtype=dtype)
-            triangulate_track_records(kernel, tracks, out)
-            triangulate_track_records(kernel, tracks, out, outside=np.zeros(2, dtype=bool))
+            triangulate_track_records(kernel, tracks, out, backend='numba')
+            triangulate_track_records(kernel, tracks, out, outside=np.zeros(2, dtype=bool),
+                                      backend='numba')
     return warm_up_report(start, (_records_compiled,))
