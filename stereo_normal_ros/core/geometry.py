@@ -98,10 +98,19 @@ def unit_vector3(value: ArrayLike, name: str) -> np.ndarray:
 
     """
     array = _vector3(value, name)
-    norm = float(np.linalg.norm(array))
+    with np.errstate(over='ignore', under='ignore'):
+        norm = float(np.linalg.norm(array))
+    if not np.isfinite(norm):
+        raise ValueError(f'{name} {array.tolist()} is too large: its norm overflows')
     if not norm > 0.0:
+        if np.any(array != 0.0):
+            raise ValueError(f'{name} {array.tolist()} is too small: its norm underflows to 0')
         raise ValueError(f'{name} must be a non-zero vector, got {array.tolist()}')
-    return array / norm
+    unit = array / norm
+    if not abs(float(np.linalg.norm(unit)) - 1.0) < 1e-6:
+        raise ValueError(f'{name} {array.tolist()} cannot be normalised in float64 '
+                         f'(its norm {norm!r} is subnormal)')
+    return unit
 
 
 def _image_points(value, name):
@@ -211,9 +220,14 @@ class NormalStereoRig:
         if not (np.isfinite(d) and d > 0.0):
             raise ValueError(f'focal_length must be finite and > 0, got {focal_length!r}')
 
-        base = k2 - k1
-        length = float(np.linalg.norm(base))
-        scale = max(float(np.linalg.norm(k1)), float(np.linalg.norm(k2)), 1.0)
+        with np.errstate(over='ignore', invalid='ignore'):
+            base = k2 - k1
+            length = float(np.linalg.norm(base))
+            scale = max(float(np.linalg.norm(k1)), float(np.linalg.norm(k2)), 1.0)
+        if not (np.all(np.isfinite(base)) and np.isfinite(length) and np.isfinite(scale)):
+            raise ValueError(
+                f'the camera centres {k1.tolist()} and {k2.tolist()} are too large: their '
+                'base K2 - K1 or its length overflows')
         if not length > 1e-12 * scale:
             raise ValueError(
                 f'the camera centres coincide ({k1.tolist()}): a stereo pair needs a '
@@ -238,15 +252,20 @@ class NormalStereoRig:
         i_axis /= np.linalg.norm(i_axis)
         j_axis = np.cross(zeta0, i_axis)
 
-        m = np.stack([i_axis, j_axis])                         # M, (2, 3)
-        t = np.linalg.inv(np.vstack([m, zeta0]))[:, :2]         # T, (3, 2)
-        e = m @ base
-        e /= np.linalg.norm(e)
-        arrays = {
-            'center_1': k1, 'center_2': k2, 'optical_axis': zeta0, 'image_x_axis': i_axis,
-            'image_y_axis': j_axis, 'midpoint': 0.5 * (k1 + k2), 'axis_vector': d * zeta0,
-            'image_from_base': m, 'base_from_image': t, 'epipolar_direction': e}
-        for array in arrays.values():
+        # Huge centres overflow here; checked below, array by array.
+        with np.errstate(over='ignore', invalid='ignore'):
+            m = np.stack([i_axis, j_axis])                         # M, (2, 3)
+            t = np.linalg.inv(np.vstack([m, zeta0]))[:, :2]         # T, (3, 2)
+            e = m @ base
+            e /= np.linalg.norm(e)
+            arrays = {
+                'center_1': k1, 'center_2': k2, 'optical_axis': zeta0, 'image_x_axis': i_axis,
+                'image_y_axis': j_axis, 'midpoint': 0.5 * (k1 + k2), 'axis_vector': d * zeta0,
+                'image_from_base': m, 'base_from_image': t, 'epipolar_direction': e}
+        for name, array in arrays.items():
+            if not np.all(np.isfinite(array)):
+                raise ValueError(f'the rig constant {name} overflows ({array.tolist()}): '
+                                 'the centres or the focal length are too large')
             array.setflags(write=False)
         return cls(focal_length=d, baseline=length, **arrays)
 

@@ -13,6 +13,7 @@ with its defaults and ranges.
 """
 
 from dataclasses import dataclass, fields
+import math
 from typing import Mapping
 
 import numpy as np
@@ -185,13 +186,27 @@ def matcher_config_from_parameters(values: Mapping[str, object]) -> MatcherNodeC
         if camera in pair:
             continue
         baseline, direction = line(camera)
-        tracks.append(PairLine(camera=camera, direction=direction,
-                               baseline_ratio=baseline / pair_baseline))
+        with np.errstate(over='ignore', under='ignore'):
+            ratio = baseline / pair_baseline
+        if not (math.isfinite(ratio) and ratio > 0.0):
+            raise ValueError(
+                f'cameras.{camera}.position: its base to {reference!r} ({baseline!r} m) over '
+                f'the pair base ({pair_baseline!r} m) overflows or underflows ({ratio!r})')
+        tracks.append(PairLine(camera=camera, direction=direction, baseline_ratio=ratio))
     settings = {}
     for name in MATCHER_SETTINGS:
         if name in values and values[name] is not None:
             settings[name] = values[name]
     matcher = MatcherConfig.from_mapping(settings)
+    for track in tracks:
+        # The track lines search this base's disparity range: the pair's, scaled.
+        widest = track.baseline_ratio * max(abs(matcher.min_disparity_px),
+                                            abs(matcher.max_disparity_px), 1.0)
+        if not math.isfinite(widest) or widest > 1e9:
+            raise ValueError(
+                f'cameras.{track.camera}.position: its base is {track.baseline_ratio:.6g} '
+                f'times the pair base, which makes its disparity range ({widest:.6g} px) '
+                'overflow; the cameras are too far apart for the pair')
     depth = values.get('mono16_bit_depth', 16)
     return MatcherNodeConfig(
         camera_names=names, triangulation_pair=pair, matcher=matcher,

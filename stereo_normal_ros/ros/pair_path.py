@@ -143,16 +143,30 @@ class PairPath:
         if self.models[left] is None or self.models[right] is None:
             return
         try:
-            build_pair(config, self.models[left], self.models[right])
+            self._pair_and_kernel(config)
         except ValueError:
             # Only a veto when the change broke it: a pair that camera info
             # alone makes invalid is reported on /diagnostics, not held
             # against unrelated parameters.
             try:
-                build_pair(self.config, self.models[left], self.models[right])
+                self._pair_and_kernel(self.config)
             except ValueError:
                 return
             raise
+
+    def _pair_and_kernel(self, config: NodeConfig) -> tuple:
+        """Return the pair and its kernel for ``config``; raise ValueError if invalid."""
+        left, right = config.triangulation_pair
+        left_model, right_model = self.models[left], self.models[right]
+        pair = build_pair(config, left_model, right_model)
+        kernel = SignedPairKernel.from_rig(
+            pair.rig, pair.principal_point_left, pair.principal_point_right,
+            max_epipolar_error_px=config.max_epipolar_error_px,
+            min_disparity_px=config.min_disparity_px, min_range=config.min_range_m,
+            max_range=config.max_range_m,
+            image_bounds_1=image_bounds(left_model, config.image_margin_px),
+            image_bounds_2=image_bounds(right_model, config.image_margin_px))
+        return pair, kernel
 
     def rebuild(self) -> bool:
         """Rebuild the pair and its kernel; return False while camera info is missing."""
@@ -164,7 +178,7 @@ class PairPath:
             self.rig_level = WARN
             return False
         try:
-            pair = build_pair(self.config, self.models[left], self.models[right])
+            pair, kernel = self._pair_and_kernel(self.config)
         except ValueError as exc:
             self.pair = None
             self.rig_status = f'rig invalid: {exc}'
@@ -173,15 +187,7 @@ class PairPath:
             return True
         for warning in pair.warnings:
             self._reporter.warn_throttled('rig_warning', warning)
-        config = self.config
-        left_model, right_model = self.models[left], self.models[right]
-        self.kernel = SignedPairKernel.from_rig(
-            pair.rig, pair.principal_point_left, pair.principal_point_right,
-            max_epipolar_error_px=config.max_epipolar_error_px,
-            min_disparity_px=config.min_disparity_px, min_range=config.min_range_m,
-            max_range=config.max_range_m,
-            image_bounds_1=image_bounds(left_model, config.image_margin_px),
-            image_bounds_2=image_bounds(right_model, config.image_margin_px))
+        self.kernel = kernel
         self.pair = pair
         self.rig_status = (f'ready: base {pair.rig.baseline:.4f} m, fx '
                            f'{pair.rig.focal_length:.2f} px')

@@ -16,8 +16,9 @@ import warnings
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
-__all__ = ['retain_freed_memory', 'route_warnings_to', 'run_node']
+__all__ = ['SPIN_TIMEOUT_S', 'retain_freed_memory', 'route_warnings_to', 'run_node']
 
 _LOG_THROTTLE_S = 5.0
 
@@ -57,20 +58,36 @@ def route_warnings_to(logger):
 
 class _Interrupts:
     """
-    SIGINT without KeyboardInterrupt: the first asks for shutdown, the rest are ignored.
+    SIGINT and SIGTERM as a request: the run loop shuts down, in order, at its next turn.
 
-    ``ros2 launch`` forwards a terminal's Ctrl-C to the node, which got its
-    own already: two SIGINTs in quick succession. rclpy's handler shuts the
-    context down (so spinning ends with ExternalShutdownException) and then
-    calls this one, which never raises into whatever Python code runs then
-    (``destroy_node`` among others).
+    rclpy's own handlers are not installed (``SignalHandlerOptions.NO``):
+    they would shut the context down at once, from the signal, while the
+    node still publishes and logs (``RCLError: publisher's context is
+    invalid``, "Failed to publish log message to rosout"). This handler only
+    counts; the loop sees the count within one ``spin_once`` timeout and
+    destroys the node before it shuts rclpy down. ``ros2 launch`` forwards a
+    terminal's Ctrl-C to the node, which got its own already: a second
+    signal is counted and changes nothing.
     """
 
     def __init__(self):
         self.count = 0
+        self.abandon = False
 
     def __call__(self, signum, frame):
         self.count += 1
+        if self.abandon:
+            # The node is still being built: give it up at once (a build can
+            # take a second on a busy machine) rather than finish it.
+            raise _Abandoned()
+
+
+class _Abandoned(BaseException):
+    """A signal while the node is built (not an Exception: nothing may catch it)."""
+
+
+#: The run loop's longest wait for work: how late it notices a signal, s.
+SPIN_TIMEOUT_S = 0.1
 
 
 def run_node(make_node, node_name, *, args=None, prepare=None):
@@ -78,9 +95,11 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
     Run a node until shutdown: the ``main()`` of the package's executables.
 
     ``rclpy.init``, ``make_node()``, spin, then destroy and shut down. SIGINT
-    never raises KeyboardInterrupt (see :class:`_Interrupts`); SIGTERM shuts
-    down through rclpy. A ``ValueError`` from ``make_node`` is a configuration
-    mistake: one line on stderr and exit code 1.
+    and SIGTERM never raise KeyboardInterrupt: they end the loop within
+    :data:`SPIN_TIMEOUT_S`, and the node is destroyed while its context is
+    still valid (see :class:`_Interrupts`). A ``ValueError`` from
+    ``make_node`` is a configuration mistake: one line on stderr and exit
+    code 1.
 
     Parameters
     ----------
@@ -91,8 +110,8 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
     args : list of str, optional
         Command-line arguments for ``rclpy.init``.
     prepare : callable, optional
-        Called with the node before it spins (e.g. to compile a kernel): a
-        signal meanwhile is a clean shutdown of a node that exists.
+        Called with the node before it spins (e.g. to start compiling a
+        kernel in the background); it must return at once.
 
     Returns
     -------
@@ -109,31 +128,31 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
     code = 0
     node = None
     try:
-        rclpy.init(args=args)
+        interrupts.abandon = True
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = make_node()
+        interrupts.abandon = False
         route_warnings_to(node.get_logger())
-        if prepare is not None:
+        if prepare is not None and not interrupts.count:
             prepare(node)
-        # A signal during prepare (a first compilation takes seconds) has shut
-        # the context down already: then there is nothing to spin.
         if rclpy.ok() and not interrupts.count:
             executor = SingleThreadedExecutor()
             executor.add_node(node)
             while rclpy.ok() and not interrupts.count:
-                executor.spin_once(timeout_sec=0.5)
-    except (KeyboardInterrupt, ExternalShutdownException):
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+    except (KeyboardInterrupt, ExternalShutdownException, _Abandoned):
         pass
     except ValueError as exc:
         # A configuration mistake: say what is wrong, without a traceback.
         print(f'[{node_name}] error: invalid configuration: {exc}', file=sys.stderr)
         code = 1
     except Exception:   # noqa: B902 - re-raised unless a signal caused it
-        # A signal shuts the rcl context down at once: whatever rclpy call ran
-        # then (creating a publisher, publishing) fails with an RCLError.
-        # That is the shutdown the user asked for, not an error.
+        # After a signal the process is going down: an rclpy call that fails
+        # then is part of the shutdown the user asked for, not an error.
         if not interrupts.count and rclpy.ok():
             raise
     finally:
+        interrupts.abandon = False
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if node is not None:

@@ -371,6 +371,9 @@ class TrackHandler:
         except CloudFormatError as exc:
             reporter.drop(exc.reason, f'keypoint_tracks: {exc}')
             return None
+        except ValueError as exc:   # the rig's kernel constants overflow
+            reporter.drop('no_rig', f'keypoint_tracks: {exc}')
+            return None
 
     def process(self, msg, config, track_config, models):
         """

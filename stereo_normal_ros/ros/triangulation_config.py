@@ -19,6 +19,8 @@ from typing import Mapping
 import numpy as np
 
 from stereo_normal_ros.core.geometry import NormalStereoRig
+from stereo_normal_ros.core.kernels import SignedPairKernel
+from stereo_normal_ros.core.kernels.runtime import float32_limit
 from stereo_normal_ros.ros.parameter_spec import check_ranges, ParameterSpec
 from stereo_normal_ros.ros.rig_config import frozen_vector, rig_cameras, RIG_PARAMETERS
 
@@ -216,6 +218,26 @@ def config_from_parameters(values: Mapping[str, object]) -> NodeConfig:
     if not limits['min_range_m'] < limits['max_range_m']:
         raise ValueError(f'min_range_m ({limits["min_range_m"]:g}) must be less than '
                          f'max_range_m ({limits["max_range_m"]:g})')
+    for name in names:
+        # What the kernel subtracts from float32 pixels: override (or camera
+        # info's, checked when it comes) plus correction, in float32 range.
+        base = overrides[name] if overrides[name] is not None else np.zeros(2)
+        with np.errstate(over='ignore'):
+            total = base + corrections[name]
+        if not all(math.isfinite(float32_limit(v)) for v in total):
+            raise ValueError(
+                f'cameras.{name}.principal_point_override + principal_point_correction '
+                f'= {total.tolist()} overflows (beyond float32, the type of the pixels)')
+    # The pair's kernel constants, with a unit focal length until camera info
+    # gives the real one (checked again then): what overflows is refused now.
+    pair_rig = NormalStereoRig.from_geometry(
+        positions[pair[0]], positions[pair[1]], values['optical_axis'],
+        values['image_x_axis'], 1.0, tolerance=tolerance)
+    SignedPairKernel.from_rig(
+        pair_rig, *(overrides[c] if overrides[c] is not None else np.zeros(2) for c in pair),
+        max_epipolar_error_px=limits['max_epipolar_error_px'],
+        min_disparity_px=limits['min_disparity_px'], min_range=limits['min_range_m'],
+        max_range=limits['max_range_m'])
     iterations = int(values['correction_iterations'])
     base_frame = str(values['base_frame'])
     if not base_frame:
@@ -322,7 +344,10 @@ def build_pair(config: NodeConfig, left_model: object,
             f'{config.baseline_tolerance_m:g}')
     pp_left = principal_point(config, left, left_model)
     pp_right = principal_point(config, right, right_model)
-    for array in (pp_left, pp_right):
+    for name, array in ((left, pp_left), (right, pp_right)):
+        if not all(math.isfinite(float32_limit(v)) for v in array):
+            raise ValueError(f'the principal point of {name} (camera info or override, plus '
+                             f'correction) {array.tolist()} overflows float32')
         array.setflags(write=False)
     return PairGeometry(rig=rig, principal_point_left=pp_left,
                         principal_point_right=pp_right, warnings=tuple(warnings))

@@ -254,3 +254,151 @@ def test_the_node_survives_10000_random_malformed_inputs(tmp_path):
         assert isinstance(out, PointCloud2) and CameraInfo is not None
     finally:
         h.close()
+
+
+# Magnitudes up to the float64 limit (1.8e308 is beyond it: inf), subnormals
+# and mixed-sign extremes, for every float and float-array parameter.
+_EXTREMES = [1.8e308, -1.8e308, 1.7e308, -1.7e308, 1e308, -1e308, 1e200, 1e-300, 5e-324,
+             -5e-324, 2.2e-308, 1e-310, 0.0, -0.0]
+_EXTREME_VECTORS = [
+    [1e308, 1e308, 1e308], [0.0, -1e308, -1e308], [1e308, -1e308, 5e-324],
+    [1.7e308, 0.0, 0.0], [-1.7e308, 1.7e308, 0.0], [5e-324, 5e-324, 5e-324],
+    [1e-310, 0.0, 0.0], [0.0, 5e-324, 0.0], [1e-200, -1e-200, 0.0], [1e200, 1e200, 0.0],
+    [0.30, 1e308, 0.80], [0.30, -1e154, 0.80], [1e154, 1e154, 1e154]]
+
+
+def _extreme_values(spec):
+    if spec.kind == 'double':
+        return _EXTREMES
+    size = 2 if 'principal_point' in spec.name else 3
+    return [vector[:size] for vector in _EXTREME_VECTORS] + [
+        [value] * size for value in (1.8e308, 5e-324, 1e308)] + [
+        [value, -value][:size] + [0.0] * (size - 2) for value in (1.7e308, 1e-310)]
+
+
+def _float_parameters(node):
+    from stereo_normal_ros.ros.triangulation_config import PARAMETERS
+
+    specs = {spec.name: spec for spec in PARAMETERS}
+    found = []
+    for name in node.declared:
+        if node.describe_parameter(name).read_only:
+            continue
+        template = name
+        if name.startswith('cameras.'):
+            template = 'cameras.{camera}.' + name.split('.', 2)[2]
+        spec = specs[template]
+        if spec.kind in ('double', 'double_array'):
+            found.append((name, spec))
+    return found
+
+
+class _Probe:
+    """A node of its own context, fed by hand: camera info, one frame, the answer."""
+
+    _defaults = None
+
+    def __init__(self, overrides=None, context=None):
+        import rclpy
+        from ros_harness import CONFIG
+        from stereo_normal_ros.ros.parameter_file import flat_parameters, load_node_parameters
+        from stereo_normal_ros.ros.triangulation_node import NODE_NAME, TriangulationNode
+
+        if _Probe._defaults is None:    # read the file once
+            _Probe._defaults = flat_parameters(load_node_parameters(CONFIG, NODE_NAME))
+        values = {**_Probe._defaults, **(overrides or {})}
+
+        self.own_context = context is None
+        self.context = rclpy.Context() if context is None else context
+        if self.own_context:
+            rclpy.init(context=self.context)
+        self.node = TriangulationNode(context=self.context, warm_up_kernel=False,
+                                      parameter_overrides=[Parameter(k, value=v)
+                                                           for k, v in values.items()])
+        self.callbacks = {s.topic_name.lstrip('/'): s.callback for s in self.node.subscriptions}
+        self.published = []
+        self.node.pairs._publish = self.published.append
+
+    def camera_info(self):
+        for camera, tx in (('left', 0.0), ('right', 0.12), ('top', 0.0)):
+            self.callbacks[f'{camera}/camera_info'](camera_info(tx))
+
+    def answer(self, frame):
+        del self.published[:]
+        self.callbacks['keypoint_pairs'](frame)
+        return self.published[0] if self.published else None
+
+    def close(self):
+        import rclpy
+        self.node.destroy_node()
+        if self.own_context:
+            rclpy.try_shutdown(context=self.context)
+
+
+def _records(data):
+    from rclpy.serialization import deserialize_message
+    msg = deserialize_message(data, PointCloud2)
+    return np.frombuffer(bytes(msg.data), dtype=np.float32).reshape(-1, 5)
+
+
+def test_every_float_parameter_at_its_extremes_is_refused_or_gives_finite_output():
+    truth = scene(50, np.random.default_rng(5))
+    frame = serialize_message(keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT),
+                                             stamp_ns=7_000_000_000))
+    tried = accepted = 0
+    fresh_answers = {}
+    for camera_info_first in (True, False):
+        probe = _Probe()
+        try:
+            for name, spec in _float_parameters(probe.node):
+                original = probe.node.get_parameter(name)
+                for value in _extreme_values(spec):
+                    probe.camera_info() if camera_info_first else None
+                    result = probe.node.set_parameters([Parameter(name, value=value)])[0]
+                    tried += 1
+                    if not result.successful:
+                        assert result.reason, (name, value)
+                        continue
+                    accepted += 1
+                    probe.camera_info()
+                    got = probe.answer(frame)
+                    key = (name, repr(value))
+                    if key not in fresh_answers:
+                        fresh = _Probe({name: value}, probe.context)
+                        try:
+                            fresh.camera_info()
+                            fresh_answers[key] = fresh.answer(frame)
+                        finally:
+                            fresh.close()
+                    expected = fresh_answers[key]
+                    assert (got is None) == (expected is None), (name, value)
+                    if got is None:
+                        # Only camera info's focal length shows the overflow:
+                        # then the rig is invalid, said on /diagnostics, in both.
+                        assert probe.node.pairs.rig_status.startswith('rig invalid'), \
+                            (name, value, probe.node.pairs.rig_status)
+                    else:
+                        records = _records(got)
+                        numbers = records[~np.isnan(records)]
+                        assert np.all(np.isfinite(numbers)), (name, value)
+                        assert got == expected, (name, value)
+                    assert probe.node.set_parameters([original])[0].successful
+            counts = probe.node.counts()
+            assert counts.get('dropped.internal_error', 0) == 0, counts
+        finally:
+            probe.close()
+    assert tried > 400 and 0 < accepted < tried, (tried, accepted, len(fresh_answers))
+
+
+def test_the_reported_overflows_are_refused_with_their_reason():
+    for camera_info_first in (True, False):
+        probe = _Probe()
+        try:
+            if camera_info_first:
+                probe.camera_info()
+            for value in ([1e308, 1e308, 1e308], [0.0, -1e308, -1e308]):
+                result = probe.node.set_parameters([Parameter('image_x_axis', value=value)])[0]
+                assert not result.successful
+                assert 'image_x_axis' in result.reason and 'overflows' in result.reason
+        finally:
+            probe.close()

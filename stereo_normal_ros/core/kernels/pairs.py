@@ -198,13 +198,23 @@ class SignedPairKernel:
                                  f'low <= high, got {box!r}')
             bounds.extend(box)
         # The depth along the axis is B d / δ_s: range limits are disparity limits.
-        scale = rig.baseline * rig.focal_length
-        low = max(limits['min_disparity_px'], scale / limits['max_range'])
-        high = scale / limits['min_range'] if limits['min_range'] > 0.0 else math.inf
-        e = rig.epipolar_direction
-        difference = centre_1 - centre_2
-        half_base = 0.5 * rig.baseline * rig.base_from_image         # (B/2) T, (3, 2)
-        axis_term = rig.baseline * rig.axis_vector                   # B r0
+        with np.errstate(over='ignore', invalid='ignore'):
+            scale = rig.baseline * rig.focal_length
+            low = max(limits['min_disparity_px'], scale / limits['max_range'])
+            high = scale / limits['min_range'] if limits['min_range'] > 0.0 else math.inf
+            e = rig.epipolar_direction
+            difference = centre_1 - centre_2
+            half_base = 0.5 * rig.baseline * rig.base_from_image     # (B/2) T, (3, 2)
+            axis_term = rig.baseline * rig.axis_vector               # B r0
+            folded = np.array([e[0] * difference[0] + e[1] * difference[1],
+                               e[0] * difference[1] - e[1] * difference[0],
+                               *(centre_1 + centre_2), *axis_term, *half_base.ravel()])
+        if not (np.all(np.isfinite(folded)) and math.isfinite(scale) and math.isfinite(low)):
+            raise ValueError(
+                f'the kernel constants overflow: baseline {rig.baseline!r} x focal length '
+                f'{rig.focal_length!r}, principal points {centre_1.tolist()} and '
+                f'{centre_2.tolist()}, max_range {limits["max_range"]!r} are too large '
+                'or too small together')
         constants = (
             float(e[0]), float(e[1]),
             float(e[0] * difference[0] + e[1] * difference[1]),      # kδ = e · (c1 - c2)
