@@ -26,7 +26,8 @@ from stereo_normal_ros.ros.camera_model import camera_model_from_info
 from stereo_normal_ros.ros.images import image_to_gray, ImageFormatError
 from stereo_normal_ros.ros.matcher_config import MATCHER_SETTINGS, MatcherNodeConfig
 from stereo_normal_ros.ros.pointcloud import KEYPOINT_PAIR_FIELDS, make_point_cloud
-from stereo_normal_ros.ros.reporting import DiagnosticReport, OK, Reporter, WARN
+from stereo_normal_ros.ros.reporting import (
+    Arrivals, DiagnosticReport, OK, Progress, Reporter, silence_text, WARN)
 from stereo_normal_ros.ros.synchronizer import ExactTimeSynchronizer
 
 __all__ = ['FrameMatcher', 'PAIR_FIELDS', 'track_settings']
@@ -87,6 +88,14 @@ class FrameMatcher:
         self._last = {}
         self.principal_points = dict.fromkeys(self._names)
         self._sync = ExactTimeSynchronizer(self._names, sync_queue_size)
+        # The pair's frames on their own: keypoint_pairs go out when another
+        # camera of the rig is silent (keypoint_tracks wait for every camera).
+        self._pair_sync = None
+        self._pair_waiting = {}
+        self._pair_done = None
+        self._sync_queue_size = sync_queue_size
+        self.arrivals = Arrivals(self._names)
+        self._progress = Progress(2)
         # OpenCV releases the GIL: the cameras' features are detected in parallel.
         self._pool = ThreadPoolExecutor(
             max_workers=max(1, min(len(self._names), os.cpu_count() or 1)),
@@ -96,6 +105,10 @@ class FrameMatcher:
     def set_config(self, config: MatcherNodeConfig) -> None:
         """Take a new config: one matcher (its own OpenCV detector) per camera."""
         self.config = config
+        pair = tuple(config.triangulation_pair)
+        if len(self._names) > 2 and (self._pair_sync is None or self._pair_sync.names != pair):
+            self._pair_sync = ExactTimeSynchronizer(pair, self._sync_queue_size)
+            self._pair_waiting = {}
         self._matchers = {camera: StereoMatcher(config.matcher) for camera in self._names}
         self._track_settings = track_settings(config)
 
@@ -120,16 +133,43 @@ class FrameMatcher:
         """Take a camera's image; match once every camera has one of its stamp."""
         self._counts['images_received'] += 1
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        self.arrivals.arrived(camera, stamp[0] + 1e-9 * stamp[1])
         frames = self._sync.add(camera, stamp, msg)
         if frames is not None:
+            self._pair_waiting.pop(stamp, None)
+            if self._pair_done is not None and stamp <= self._pair_done:
+                # Its pair went out already, without this late camera.
+                self._counts['sets_after_their_pair'] += 1
+                return
             self._on_frame_set(frames)
+            return
+        if self._pair_sync is not None and camera in self._pair_sync.names:
+            self._on_pair_frame(camera, stamp, msg)
 
-    def _on_frame_set(self, frames: Mapping[str, object]) -> None:
+    def _on_pair_frame(self, camera: str, stamp: tuple, msg: object) -> None:
+        """
+        Match the pair alone for stamps that a newer complete pair has overtaken.
+
+        A pair's set waits for the other cameras until the pair's next stamp
+        is complete: then a camera that has not sent its frame is late or
+        silent, and the older set is matched without it (keypoint_pairs
+        only; keypoint_tracks need every camera's frame).
+        """
+        frames = self._pair_sync.add(camera, stamp, msg)
+        if frames is None:
+            return
+        for older in sorted(s for s in self._pair_waiting if s < stamp):
+            self._pair_done = older
+            self._counts['pair_only_sets'] += 1
+            self._on_frame_set(self._pair_waiting.pop(older), pair_only=True)
+        self._pair_waiting[stamp] = frames
+
+    def _on_frame_set(self, frames: Mapping[str, object], pair_only: bool = False) -> None:
         started = time.perf_counter()
         self._counts['frame_sets'] += 1
         config = self.config
         gray = {}
-        for camera in self._names:
+        for camera in frames:
             try:
                 gray[camera] = image_to_gray(frames[camera], config.mono16_bit_depth)
             except ImageFormatError as exc:
@@ -141,7 +181,8 @@ class FrameMatcher:
             self._reporter.drop('mismatched_size', f"the cameras' images differ in size: {text}")
             return
         left, right = config.triangulation_pair
-        cameras = (left, right) if self._publish_tracks is None else self._names
+        tracks = self._publish_tracks is not None and not pair_only
+        cameras = self._names if tracks else (left, right)
         matchers = self._matchers
         features = dict(zip(cameras, self._pool.map(
             lambda camera: matchers[camera].detect(gray[camera]), cameras)))
@@ -165,7 +206,7 @@ class FrameMatcher:
                 f'no matches in a frame: {len(features[left])} features in {left}, '
                 f'{len(features[right])} in {right}, '
                 f'{matches.counts["candidate_pairs"]} candidate pairs on their rows')
-        if self._publish_tracks is not None:
+        if tracks:
             self._tracks(header, features, matches)
         self._last = dict(matches.counts)
         self._last['milliseconds'] = round(1e3 * (time.perf_counter() - started), 2)
@@ -213,14 +254,25 @@ class FrameMatcher:
         counts['frames_without_partner'] = self._sync.unmatched()
         return counts
 
-    def report(self) -> DiagnosticReport:
-        """Return the node's /diagnostics status."""
+    def report(self, quiet_s: float = 2.0) -> DiagnosticReport:
+        """
+        Return the node's /diagnostics status; call once per diagnostics period.
+
+        ``quiet_s`` (two diagnostics periods): a camera that sent nothing for
+        that long, and inputs that arrived while nothing was published for
+        that long, turn the status WARN, said in words.
+        """
         counts = self.counts()
         dropped = sum(v for k, v in counts.items() if k.startswith('dropped.'))
         unmatched = counts['frames_without_partner']
         message = f'{counts.get("frames_published", 0)} frames matched'
         if dropped or unmatched:
             message += f'; {dropped} frames dropped, {unmatched} without their partner'
+        window = self._progress.update(counts, 'images_received', 'frames_published',
+                                       ('frames_without_matches',))
+        problems = self._problems(window, quiet_s)
+        if problems:
+            message = '; '.join(problems) + '; ' + message
         values = {
             'images_received': counts.get('images_received', 0),
             'frames_published': counts.get('frames_published', 0),
@@ -229,4 +281,41 @@ class FrameMatcher:
         }
         values.update(sorted((k, v) for k, v in counts.items() if k not in values))
         values.update((f'last_frame.{k}', v) for k, v in self._last.items())
-        return DiagnosticReport(OK if not dropped else WARN, message, values)
+        for camera, stamp in self.arrivals.last_stamp_s.items():
+            if stamp is not None:
+                values[f'last_stamp.{camera}'] = f'{stamp:.3f}'
+        return DiagnosticReport(OK if not (dropped or problems) else WARN, message, values)
+
+    def _problems(self, window: dict, quiet_s: float) -> list:
+        """Return what is wrong, in words: silent cameras, a stall and why, empty frames."""
+        problems = []
+        quiet = self.arrivals.silent(quiet_s)
+        if quiet:
+            problems.append(silence_text(quiet, 'images'))
+        if window['stalled']:
+            problems.append(self._stall_reason(window, quiet))
+        elif window['published'] and \
+                window['published'] == window['grown']['frames_without_matches']:
+            problems.append(f'every frame published holds no matches (last: '
+                            f'{self._last.get("candidate_pairs", 0)} candidate pairs)')
+        return problems
+
+    def _stall_reason(self, window: dict, quiet: Mapping[str, object]) -> str:
+        """Return why images arrive but no frame is published."""
+        if window['drops']:
+            reasons = ', '.join(f'{reason} ({self._reporter.last_drop.get(reason, "")})'
+                                for reason in window['drops'])
+            return f'every frame is dropped: {reasons}'
+        left, right = self.config.triangulation_pair
+        missing = [camera for camera in (left, right) if camera in quiet]
+        if missing:
+            return f'images arrive but none is matched: waiting for images of ' \
+                   f'{" and ".join(missing)}'
+        stamps = self.arrivals.last_stamp_s
+        if stamps[left] is not None and stamps[right] is not None:
+            tolerance = float(getattr(self.config, 'sync_tolerance_s', 0.0))
+            difference_ms = 1e3 * abs(stamps[right] - stamps[left])
+            return (f'{left} and {right} images arrive but no stamps pair: last {left} '
+                    f'{stamps[left]:.3f} s, {right} {stamps[right]:.3f} s, difference '
+                    f'{difference_ms:.0f} ms > sync_tolerance_s {tolerance:g}')
+        return 'images arrive but no frame set is complete'

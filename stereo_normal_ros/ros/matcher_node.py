@@ -98,7 +98,8 @@ class MatcherNode(NodeShell):
         return self.matching.counts()
 
     def _publish_diagnostics(self) -> None:
-        self.publish_report(self.matching.report())
+        # Silence and stalls count over two diagnostics periods.
+        self.publish_report(self.matching.report(2.0 * float(self.value('diagnostics_period_s'))))
 
     def start_kernel_warm_up(self) -> None:
         """Compile (or load) the matching kernels in the background; numpy matches meanwhile."""

@@ -71,6 +71,8 @@ class PairPath:
         What the pair's state is, for /diagnostics.
     rig_level : bytes
         Its diagnostic level.
+    rig_warnings : tuple of str
+        Disagreements of the pair's camera info with the rig (its baseline).
     kernel : SignedPairKernel or None
         The pair's kernel.
     backend : str or None
@@ -88,6 +90,7 @@ class PairPath:
         self.rig_status = 'waiting for camera info of ' + ' and '.join(
             config.triangulation_pair)
         self.rig_level = WARN
+        self.rig_warnings = ()
         self.kernel = None
         self.backend = None
         self._reporter = reporter
@@ -187,6 +190,8 @@ class PairPath:
             return True
         for warning in pair.warnings:
             self._reporter.warn_throttled('rig_warning', warning)
+        # Camera info that disagrees with the rig: WARN on /diagnostics.
+        self.rig_warnings = pair.warnings
         self.kernel = kernel
         self.pair = pair
         self.rig_status = (f'ready: base {pair.rig.baseline:.4f} m, fx '

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 import math
 import sys
 import time
-from typing import Callable, Optional, Protocol
+from typing import Callable, Dict, Mapping, Optional, Protocol, Sequence
 
-__all__ = ['DiagnosticReport', 'ERROR', 'LOG_THROTTLE_S', 'Logger', 'OK', 'Reporter', 'WARN',
-           'shutdown_line']
+__all__ = ['Arrivals', 'DiagnosticReport', 'ERROR', 'LOG_THROTTLE_S', 'Logger', 'OK',
+           'Progress', 'Reporter', 'WARN', 'shutdown_line', 'silence_text']
 
 #: The levels of diagnostic_msgs/DiagnosticStatus (its ``byte`` constants).
 OK, WARN, ERROR = b'\x00', b'\x01', b'\x02'
@@ -93,6 +93,8 @@ class Reporter:
         self._last_warned = {}
         self._alive = alive
         self._name = name
+        #: The last text of every drop reason (what /diagnostics quotes).
+        self.last_drop = {}
 
     def is_alive(self) -> bool:
         """Return whether the logger (and the node's context) may still be used."""
@@ -139,6 +141,7 @@ class Reporter:
     def drop(self, reason: str, text: str) -> None:
         """Count an input dropped for ``reason`` and warn (throttled per reason)."""
         self.counts[f'dropped.{reason}'] += 1
+        self.last_drop[reason] = text
         self.warn_throttled(f'dropped.{reason}',
                             f'dropped a {self._drop_noun} ({reason}): {text}')
 
@@ -161,6 +164,113 @@ class Reporter:
             name = '_' + callback.__name__.lstrip('_')
             self.warn_throttled(f'internal_error.{name}', f'{name} failed: {exc!r}',
                                 error=True)
+
+
+class Progress:
+    """
+    Whether a node's inputs arrive while it publishes nothing, over its last periods.
+
+    The node calls :meth:`update` once per diagnostics period with its
+    counters; the window is the last ``periods`` periods (fewer at the start).
+
+    Parameters
+    ----------
+    periods : int
+        Diagnostics periods a stall must last (2).
+
+    """
+
+    def __init__(self, periods: int = 2) -> None:
+        self._history = collections.deque(maxlen=int(periods) + 1)
+        self._history.append(None)
+
+    def update(self, counts: Mapping[str, int], received: str, published: str,
+               watch: Sequence[str] = ()) -> dict:
+        """
+        Record the counters of one period; return what changed over the window.
+
+        Parameters
+        ----------
+        counts : mapping
+            The node's counters now.
+        received, published : str
+            The names of its input and output counters.
+        watch : sequence of str, optional
+            More counters whose growth over the window is wanted.
+
+        Returns
+        -------
+        dict
+            ``received`` and ``published`` (how many over the window),
+            ``stalled`` (inputs arrived, nothing was published) and
+            ``drops`` (``{reason: count}`` over the window, most first)
+            and ``grown`` (``{counter: growth}`` of ``watch``).
+
+        """
+        now = dict(counts)
+        self._history.append(now)
+        # ``periods`` periods ago (the node's start, all zero, early on).
+        first = self._history[0] or {}
+
+        def grown(key):
+            return now.get(key, 0) - first.get(key, 0)
+        drops = {k[len('dropped.'):]: grown(k) for k in now
+                 if k.startswith('dropped.') and grown(k) > 0}
+        got, sent = grown(received), grown(published)
+        return {'received': got, 'published': sent, 'stalled': got > 0 and sent == 0,
+                'drops': dict(sorted(drops.items(), key=lambda item: -item[1])),
+                'grown': {key: grown(key) for key in watch}}
+
+
+class Arrivals:
+    """
+    When each of a node's sources last sent something, and its last stamp.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The sources (cameras).
+    clock : callable, optional
+        Seconds, monotonic (default ``time.monotonic``).
+
+    """
+
+    def __init__(self, names: Sequence[str], clock: Callable[[], float] = time.monotonic,
+                 ) -> None:
+        self._clock = clock
+        self._started = clock()
+        self.last_arrival = dict.fromkeys(names)
+        self.last_stamp_s = dict.fromkeys(names)
+
+    def arrived(self, name: str, stamp_s: Optional[float] = None) -> None:
+        """Note that ``name`` sent something now (stamped ``stamp_s`` seconds)."""
+        self.last_arrival[name] = self._clock()
+        if stamp_s is not None:
+            self.last_stamp_s[name] = stamp_s
+
+    def silent(self, quiet_s: float) -> Dict[str, Optional[float]]:
+        """
+        Return ``{source: seconds since its last arrival, None: never}`` of the quiet ones.
+
+        A source is quiet when it sent nothing for ``quiet_s`` (counted from
+        the start for one that never sent).
+        """
+        now = self._clock()
+        if now - self._started < quiet_s:
+            return {}
+        quiet = {}
+        for name, last in self.last_arrival.items():
+            if last is None:
+                quiet[name] = None
+            elif now - last >= quiet_s:
+                quiet[name] = now - last
+        return quiet
+
+
+def silence_text(quiet: Mapping[str, Optional[float]], what: str) -> str:
+    """Return ``'no images from top yet; no images from right for 2.5 s'``."""
+    return '; '.join(f'no {what} from {name} yet' if age is None else
+                     f'no {what} from {name} for {age:.1f} s' for name, age in quiet.items())
 
 
 def shutdown_line(counts: dict) -> str:

@@ -44,13 +44,13 @@ from stereo_normal_ros.ros.correction_service import CorrectionService
 from stereo_normal_ros.ros.node_base import NodeShell
 from stereo_normal_ros.ros.pair_path import PairPath, POINT_FIELDS
 from stereo_normal_ros.ros.reference_marks import ReferenceMarks
-from stereo_normal_ros.ros.reporting import DiagnosticReport
+from stereo_normal_ros.ros.reporting import DiagnosticReport, Progress
 from stereo_normal_ros.ros.runtime import run_node
 from stereo_normal_ros.ros.tracks import track_config_from_parameters, TrackHandler
 from stereo_normal_ros.ros.triangulation_config import (
     config_from_parameters, NODE_NAME, NodeConfig, PARAMETERS)
 from stereo_normal_ros.ros.triangulation_report import (
-    triangulation_report, triangulation_status)
+    stall_texts, triangulation_report, triangulation_status)
 
 __all__ = ['NODE_NAME', 'POINT_FIELDS', 'TriangulationNode', 'main']
 
@@ -61,6 +61,9 @@ class TriangulationNode(NodeShell):
     def __init__(self, *, warm_up_kernel: bool = True, **kwargs: object) -> None:
         super().__init__(NODE_NAME, PARAMETERS, **kwargs)
         self.kernel_warm_up = None
+        # What arrived and what was answered over the last two periods.
+        self._progress = {topic: Progress(2) for topic in ('keypoint_pairs', 'keypoint_tracks')}
+        self._windows = {}
         values = self.parameter_values()
         config = config_from_parameters(values)
         reporter = self.reporter
@@ -111,7 +114,7 @@ class TriangulationNode(NodeShell):
                             callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(Trigger, '~/clear_observations', self._on_clear)
         self.accept_parameter_updates()
-        self.start_diagnostics(self._publish_diagnostics)
+        self.start_diagnostics(self._on_diagnostics_period)
         if config.reference_observations_file:
             self.marks.load_at_start(config.reference_observations_file)
         reporter.info(f'triangulating {"/".join(config.triangulation_pair)} into '
@@ -288,8 +291,20 @@ class TriangulationNode(NodeShell):
 
     def report(self) -> DiagnosticReport:
         """Return the node's /diagnostics status."""
-        return triangulation_report(self.pairs, self.marks, self.tracks, self.reporter.counts,
-                                    self.unmatched_writers(), self.correction.running)
+        warm_up = self.kernel_warm_up
+        return triangulation_report(
+            self.pairs, self.marks, self.tracks, self.reporter.counts, self.unmatched_writers(),
+            self.correction.running, stall_texts(self._windows, self.reporter.last_drop),
+            kernel=warm_up.serving if warm_up is not None else '')
+
+    def _on_diagnostics_period(self) -> None:
+        counts = self.reporter.counts
+        self._windows = {
+            'keypoint_pairs': self._progress['keypoint_pairs'].update(
+                counts, 'messages_received', 'messages_published'),
+            'keypoint_tracks': self._progress['keypoint_tracks'].update(
+                counts, 'track_messages_received', 'track_messages_published')}
+        self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:
         self.publish_report(self.report())

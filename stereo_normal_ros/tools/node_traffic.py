@@ -98,7 +98,9 @@ def _textured_images(camera_names, pair) -> Dict[str, np.ndarray]:
     images = {}
     for name in camera_names:
         if name == pair[1]:
-            images[name] = np.ascontiguousarray(texture[:, _DISPARITY_PX:_DISPARITY_PX + width])
+            # u_right = u_left - disparity: a point in front of the rig.
+            images[name] = np.ascontiguousarray(
+                texture[:, 3 * _DISPARITY_PX:3 * _DISPARITY_PX + width])
         elif name == pair[0]:
             images[name] = np.ascontiguousarray(left)
         else:

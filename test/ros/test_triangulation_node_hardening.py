@@ -468,7 +468,9 @@ def test_sigterm_exits_cleanly():
 def test_ctrl_c_during_a_correction_is_quiet(tmp_path):
     path = write_observations(tmp_path / 'marks.yaml', marks_pixels(30))
     centre = [f'cameras.{n}.principal_point_override:=[640.0, 360.0]' for n in POSITIONS]
-    process = _start_node(['-p', f'{FILE}:={path}'] + [a for c in centre for a in ('-p', c)])
+    # Node-qualified: the parameter file's node section would override a plain -p.
+    process = _start_node(['-p', f'{NODE_NAME}:{FILE}:={path}']
+                          + [a for c in centre for a in ('-p', c)])
     h = None
     try:
         import rclpy
@@ -476,8 +478,23 @@ def test_ctrl_c_during_a_correction_is_quiet(tmp_path):
         context = rclpy.Context()
         rclpy.init(context=context)
         h = rclpy.create_node('ctrl_c_client', context=context)
+        from diagnostic_msgs.msg import DiagnosticArray
+        stored = []
+        h.create_subscription(
+            DiagnosticArray, '/diagnostics',
+            lambda msg: stored.extend(int(kv.value) for st in msg.status for kv in st.values
+                                      if kv.key == 'observations_stored'), 10)
         client = h.create_client(Trigger, f'/{NODE_NAME}/correct_principal_points')
         assert client.wait_for_service(timeout_sec=20.0)
+        # Ready when the file's marks are in the store (it loads in a worker).
+        from rclpy.executors import SingleThreadedExecutor
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(h)
+        deadline = time.monotonic() + 30.0
+        while not (stored and stored[-1] > 0) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        executor.remove_node(h)
+        assert stored and stored[-1] > 0, stored
         client.call_async(Trigger.Request())
         time.sleep(0.1)         # the worker is starting
         os.killpg(process.pid, signal.SIGINT)
