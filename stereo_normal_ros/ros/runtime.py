@@ -77,13 +77,13 @@ class _Interrupts:
     def __call__(self, signum, frame):
         self.count += 1
         if self.abandon:
-            # The node is still being built: give it up at once (a build can
-            # take a second on a busy machine) rather than finish it.
-            raise _Abandoned()
-
-
-class _Abandoned(BaseException):
-    """A signal while the node is built (not an Exception: nothing may catch it)."""
+            # The node is still being built (a second on a busy machine): end
+            # the process at once, as the executables' early handlers do.
+            # Nothing runs yet that would need shutting down; an exception
+            # raised from here could land anywhere (a __del__ prints it).
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(0)
 
 
 #: The run loop's longest wait for work: how late it notices a signal, s.
@@ -97,9 +97,10 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
     ``rclpy.init``, ``make_node()``, spin, then destroy and shut down. SIGINT
     and SIGTERM never raise KeyboardInterrupt: they end the loop within
     :data:`SPIN_TIMEOUT_S`, and the node is destroyed while its context is
-    still valid (see :class:`_Interrupts`). A ``ValueError`` from
-    ``make_node`` is a configuration mistake: one line on stderr and exit
-    code 1.
+    still valid (see :class:`_Interrupts`); one while rclpy initialises or
+    the node is built ends the process at once with exit code 0. A
+    ``ValueError`` from ``make_node`` is a configuration mistake: one line
+    on stderr and exit code 1.
 
     Parameters
     ----------
@@ -140,7 +141,7 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
             executor.add_node(node)
             while rclpy.ok() and not interrupts.count:
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
-    except (KeyboardInterrupt, ExternalShutdownException, _Abandoned):
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as exc:
         # A configuration mistake: say what is wrong, without a traceback.
