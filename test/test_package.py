@@ -195,6 +195,26 @@ def test_colcon_installs_what_ros2_run_and_launch_need(colcon_install):
     assert len(site) == 1
 
 
+def _spinning(node, context, process, name, timeout_s=30.0):
+    """Return whether node ``name`` publishes /diagnostics (it spins) within the timeout."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    statuses = []
+    subscription = node.create_subscription(
+        DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(s.name for s in msg.status),
+        10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and process.poll() is None and name not in statuses:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.remove_node(node)
+        node.destroy_subscription(subscription)
+    return name in statuses
+
+
 def test_the_colcon_installed_executable_runs_the_node(colcon_install):
     import rclpy
 
@@ -212,17 +232,12 @@ def test_the_colcon_installed_executable_runs_the_node(colcon_install):
     rclpy.init(context=context)
     node = rclpy.create_node('graph_probe', context=context)
     try:
-        # A fresh install compiles its kernels at the first start: wait for the service.
+        # Ready once it spins (its kernels compile in the background meanwhile):
+        # a signal while it is still being built would end it without its lines.
+        assert _spinning(node, context, process, 'stereo_normal_triangulation')
         service = '/stereo_normal_triangulation/correct_principal_points'
-        deadline = time.monotonic() + 30.0
-        services = {}
-        while time.monotonic() < deadline and process.poll() is None:
-            if 'stereo_normal_triangulation' in node.get_node_names():
-                services = dict(node.get_service_names_and_types_by_node(
-                    'stereo_normal_triangulation', '/'))
-                if service in services:
-                    break
-            time.sleep(0.05)
+        services = dict(node.get_service_names_and_types_by_node(
+            'stereo_normal_triangulation', '/'))
         assert service in services
     finally:
         node.destroy_node()
@@ -250,13 +265,8 @@ def test_the_colcon_installed_matcher_runs_on_the_shipped_parameters(colcon_inst
     rclpy.init(context=context)
     node = rclpy.create_node('matcher_graph_probe', context=context)
     try:
-        deadline = time.monotonic() + 20.0
-        topics = {}
-        while time.monotonic() < deadline and process.poll() is None:
-            topics = dict(node.get_topic_names_and_types())
-            if '/keypoint_tracks' in topics and '/top/image_rect' in topics:
-                break
-            time.sleep(0.05)
+        assert _spinning(node, context, process, 'stereo_keypoint_matcher')
+        topics = dict(node.get_topic_names_and_types())
         assert topics.get('/left/image_rect') == ['sensor_msgs/msg/Image']
         assert topics.get('/keypoint_tracks') == ['sensor_msgs/msg/PointCloud2']
     finally:
@@ -297,7 +307,8 @@ def test_launch_file_has_the_canonical_jazzy_form():
     assert [ast.literal_eval(c.args[0]) for c in declared] == ['params_file']
     # The executable it names is the one setup.py installs.
     setup = (PACKAGE_ROOT / 'setup.py').read_text()
-    assert "'triangulation_node = stereo_normal_ros.ros.triangulation_node:main'" in setup
+    assert "'triangulation_node = stereo_normal_ros.ros.executables:triangulation_node'" \
+        in setup
 
 
 def test_default_config_is_a_parameter_file_for_the_node():
@@ -353,4 +364,5 @@ def test_pipeline_launch_file_starts_both_nodes_from_one_parameter_file():
               and ast.unparse(n.targets[0]) == 'info_remappings']
     assert "(f'{camera}/camera_info', LaunchConfiguration(f'{camera}_camera_info'))" in info
     setup = (PACKAGE_ROOT / 'setup.py').read_text()
-    assert "'stereo_matcher_node = stereo_normal_ros.ros.matcher_node:main'" in setup
+    assert "'stereo_matcher_node = stereo_normal_ros.ros.executables:stereo_matcher_node'" \
+        in setup
