@@ -31,6 +31,7 @@ _STAMP_ORIGIN_NS = 1_767_225_600 * 10 ** 9     # 2026-01-01T00:00:00Z
 STAMP_PERIOD_NS = 100_000_000                 # the 10 Hz of a rover's stream
 NS_PER_S = 10 ** 9
 _START_TIMEOUT_S = 30.0
+_COMPILE_TIMEOUT_S = 120.0
 _REPLY_TIMEOUT_S = 10.0
 _STOP_TIMEOUT_S = 5.0
 
@@ -247,6 +248,10 @@ class Measurer:
                     publisher.publish(camera_info_message(self.scene, name, header))
             return self.rig_ready
         self.spin_until(ready, _START_TIMEOUT_S, 'the node to report rig_ready on /diagnostics')
+        # The node answers with the numpy kernels while numba compiles or loads
+        # in the background: measure the compiled ones (no key: no numba).
+        self.spin_until(lambda: self.diagnostics.get('kernel', 'numba') == 'numba',
+                        _COMPILE_TIMEOUT_S, 'the node to report kernel numba on /diagnostics')
 
     def _wait_received(self, channel, count, timeout_s):
         end = time.monotonic() + timeout_s
