@@ -9,10 +9,11 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 
 from catkin_pkg.package import parse_package
 import pytest
-from waiting import HANG_GUARD_S, OutputLines, wait_until
+from waiting import HANG_GUARD_S, OutputLines
 import yaml
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -198,6 +199,26 @@ def test_colcon_installs_what_ros2_run_and_launch_need(colcon_install):
     assert len(site) == 1
 
 
+def _spinning(node, context, process, name, timeout_s=30.0):
+    """Return whether node ``name`` publishes /diagnostics (it spins) within the timeout."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    statuses = []
+    subscription = node.create_subscription(
+        DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(s.name for s in msg.status),
+        10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and process.poll() is None and name not in statuses:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.remove_node(node)
+        node.destroy_subscription(subscription)
+    return name in statuses
+
+
 def test_the_colcon_installed_executable_runs_the_node(colcon_install):
     import rclpy
 
@@ -216,15 +237,13 @@ def test_the_colcon_installed_executable_runs_the_node(colcon_install):
     rclpy.init(context=context)
     node = rclpy.create_node('graph_probe', context=context)
     try:
+        # Ready once it spins (its kernels compile in the background meanwhile):
+        # a signal while it is still being built would end it without its lines.
+        assert _spinning(node, context, process, 'stereo_normal_triangulation')
         service = '/stereo_normal_triangulation/correct_principal_points'
-
-        def served():
-            return 'stereo_normal_triangulation' in node.get_node_names() and service in dict(
-                node.get_service_names_and_types_by_node('stereo_normal_triangulation', '/'))
-        wait_until(served, f'the service {service}', process=process)
-        # A fresh install has an empty numba cache: the node compiles its kernels
-        # (seconds, more on a busy machine) before it spins; it says when done.
-        output.wait_for_line('triangulation kernel: ', 'using the numpy kernel')
+        services = dict(node.get_service_names_and_types_by_node(
+            'stereo_normal_triangulation', '/'))
+        assert service in services
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -252,13 +271,8 @@ def test_the_colcon_installed_matcher_runs_on_the_shipped_parameters(colcon_inst
     rclpy.init(context=context)
     node = rclpy.create_node('matcher_graph_probe', context=context)
     try:
-        topics = {}
-
-        def advertised():
-            topics.update(node.get_topic_names_and_types())
-            return '/keypoint_tracks' in topics and '/top/image_rect' in topics
-        wait_until(advertised, "the matcher's topics /keypoint_tracks and /top/image_rect",
-                   process=process)
+        assert _spinning(node, context, process, 'stereo_keypoint_matcher')
+        topics = dict(node.get_topic_names_and_types())
         assert topics.get('/left/image_rect') == ['sensor_msgs/msg/Image']
         assert topics.get('/keypoint_tracks') == ['sensor_msgs/msg/PointCloud2']
     finally:

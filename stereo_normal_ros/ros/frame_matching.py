@@ -40,7 +40,8 @@ from stereo_normal_ros.ros.images import image_to_gray, ImageFormatError
 from stereo_normal_ros.ros.matcher_config import image_topic, MATCHER_SETTINGS, MatcherNodeConfig
 from stereo_normal_ros.ros.pointcloud import KEYPOINT_PAIR_FIELDS, make_point_cloud
 from stereo_normal_ros.ros.rectification import Rectifier
-from stereo_normal_ros.ros.reporting import DiagnosticReport, OK, Reporter, WARN
+from stereo_normal_ros.ros.reporting import (
+    Arrivals, DiagnosticReport, OK, Progress, Reporter, silence_text, WARN)
 from stereo_normal_ros.ros.stream_stats import StreamStats
 from stereo_normal_ros.ros.synchronizer import ApproximateTimeSynchronizer, ExactTimeSynchronizer
 
@@ -134,6 +135,15 @@ class FrameMatcher:
             self.sync = ExactTimeSynchronizer(self._names, sync_queue_size)
         self._approximate = tolerance_ns > 0
         self.stream = StreamStats(self._names, clock_ns)
+        # The pair's frames on their own (exact pairing, three or more
+        # cameras): keypoint_pairs go out when another camera of the rig is
+        # silent; keypoint_tracks wait for every camera.
+        self._pair_sync: ExactTimeSynchronizer | None = None
+        self._pair_waiting: dict = {}
+        self._pair_done: tuple | None = None
+        self._sync_queue_size = sync_queue_size
+        self.arrivals = Arrivals(self._names)
+        self._progress = Progress(2)
         # OpenCV releases the GIL: the cameras' features are detected in parallel.
         self._pool = ThreadPoolExecutor(
             max_workers=max(1, min(len(self._names), os.cpu_count() or 1)),
@@ -146,6 +156,11 @@ class FrameMatcher:
     def set_config(self, config: MatcherNodeConfig) -> None:
         """Take a new config: one matcher (its own OpenCV detector) per camera."""
         self.config = config
+        pair = tuple(config.triangulation_pair)
+        if len(self._names) > 2 and not self._approximate and (
+                self._pair_sync is None or self._pair_sync.names != pair):
+            self._pair_sync = ExactTimeSynchronizer(pair, self._sync_queue_size)
+            self._pair_waiting = {}
         self._matchers = {camera: StereoMatcher(config.matcher) for camera in self._names}
         self._track_settings = track_settings(config)
 
@@ -167,6 +182,10 @@ class FrameMatcher:
     def restart_sync(self) -> None:
         """Give up every incomplete frame set (the clock went back): start afresh."""
         self.sync.restart()
+        if self._pair_sync is not None:
+            self._pair_sync.restart()
+        self._pair_waiting = {}
+        self._pair_done = None
 
     # -- inputs -----------------------------------------------------------
 
@@ -201,11 +220,11 @@ class FrameMatcher:
         sec, nanosec = msg.header.stamp.sec, msg.header.stamp.nanosec
         stamp_ns = sec * 1_000_000_000 + nanosec
         self.stream.arrived(camera, stamp_ns)
+        self.arrivals.arrived(camera, sec + 1e-9 * nanosec)
         if self._approximate:
             sets = self.sync.add(camera, stamp_ns, msg)
         else:
-            frames = self.sync.add(camera, (sec, nanosec), msg)
-            sets = [] if frames is None else [(frames, 0)]
+            sets = self._exact_sets(camera, (sec, nanosec), msg)
         for frames, difference_ns in sets:
             self._counts['frame_sets'] += 1
             self.stream.paired(difference_ns)
@@ -215,6 +234,32 @@ class FrameMatcher:
                                                       f'{", ".join(waiting)} to rectify')
                 continue
             self.worker.submit(frames)
+
+    def _exact_sets(self, camera: str, stamp: tuple, msg: Any) -> list:
+        """Return the sets that frame completes: every camera's, or the pair's alone."""
+        frames = self.sync.add(camera, stamp, msg)
+        if frames is not None:
+            self._pair_waiting.pop(stamp, None)
+            if self._pair_done is not None and stamp <= self._pair_done:
+                # Its pair went out already, without this late camera.
+                self._counts['sets_after_their_pair'] += 1
+                return []
+            return [(frames, 0)]
+        if self._pair_sync is None or camera not in self._pair_sync.names:
+            return []
+        # A pair's set waits for the other cameras until the pair's next
+        # stamp is complete: then a camera that has not sent its frame is
+        # late or silent, and the older set is matched without it.
+        pair = self._pair_sync.add(camera, stamp, msg)
+        if pair is None:
+            return []
+        sets = []
+        for older in sorted(s for s in self._pair_waiting if s < stamp):
+            self._pair_done = older
+            self._counts['pair_only_sets'] += 1
+            sets.append((self._pair_waiting.pop(older), 0))
+        self._pair_waiting[stamp] = pair
+        return sets
 
     def _on_skip(self) -> None:
         self._counts['frames_skipped'] += 1
@@ -242,8 +287,10 @@ class FrameMatcher:
         started = time.perf_counter()
         config = self.config
         depth = config.mono16_bit_depth
-        gray = dict(zip(self._names, self._pool.map(
-            lambda camera: self._to_gray(camera, frames[camera], depth), self._names)))
+        # A set of the pair alone (another camera silent) has no tracks.
+        present = tuple(camera for camera in self._names if camera in frames)
+        gray = dict(zip(present, self._pool.map(
+            lambda camera: self._to_gray(camera, frames[camera], depth), present)))
         for camera, image in gray.items():
             if isinstance(image, Exception):
                 self._reporter.drop(getattr(image, 'reason', 'internal_error'),
@@ -255,7 +302,8 @@ class FrameMatcher:
             self._reporter.drop('mismatched_size', f"the cameras' images differ in size: {text}")
             return
         left, right = config.triangulation_pair
-        cameras = (left, right) if self._publish_tracks is None else self._names
+        tracks = self._publish_tracks is not None and len(present) == len(self._names)
+        cameras = self._names if tracks else (left, right)
         matchers = self._matchers
         features = dict(zip(cameras, self._pool.map(
             lambda camera: matchers[camera].detect(gray[camera]), cameras)))
@@ -287,7 +335,7 @@ class FrameMatcher:
                 f'no matches in a frame: {len(features[left])} features in {left}, '
                 f'{len(features[right])} in {right}, '
                 f'{matches.counts["candidate_pairs"]} candidate pairs on their rows')
-        if self._publish_tracks is not None:
+        if tracks:
             self._tracks(header, features, matches)
         self._last = dict(matches.counts)
         self._last['milliseconds'] = round(1e3 * (time.perf_counter() - started), 2)
@@ -337,8 +385,14 @@ class FrameMatcher:
         counts['frames_without_partner'] = self.sync.unmatched()
         return counts
 
-    def report(self) -> DiagnosticReport:
-        """Return the node's /diagnostics status."""
+    def report(self, quiet_s: float = 2.0) -> DiagnosticReport:
+        """
+        Return the node's /diagnostics status; call once per diagnostics period.
+
+        ``quiet_s`` (two diagnostics periods): a camera that sent nothing for
+        that long, and inputs that arrived while nothing was published for
+        that long, turn the status WARN, said in words.
+        """
         counts = self.counts()
         dropped = sum(v for k, v in counts.items() if k.startswith('dropped.'))
         unmatched = counts['frames_without_partner']
@@ -354,4 +408,47 @@ class FrameMatcher:
         values.update(sorted((k, v) for k, v in counts.items() if k not in values))
         values.update((f'last_frame.{k}', v) for k, v in self._last.items())
         values.update(self.stream.take())
-        return DiagnosticReport(OK if not dropped else WARN, message, values)
+        window = self._progress.update(counts, 'images_received', 'frames_published',
+                                       ('frames_without_matches',))
+        problems = self._problems(window, quiet_s)
+        if problems:
+            message = '; '.join(problems) + '; ' + message
+        for camera, stamp in self.arrivals.last_stamp_s.items():
+            if stamp is not None:
+                values[f'last_stamp.{camera}'] = f'{stamp:.3f}'
+        return DiagnosticReport(OK if not (dropped or problems) else WARN, message, values)
+
+    def _problems(self, window: dict, quiet_s: float) -> list:
+        """Return what is wrong, in words: silent cameras, a stall and why, empty frames."""
+        problems = []
+        quiet = self.arrivals.silent(quiet_s)
+        if quiet:
+            problems.append(silence_text(quiet, 'images'))
+        if window['stalled']:
+            problems.append(self._stall_reason(window, quiet))
+        elif window['published'] and \
+                window['published'] == window['grown']['frames_without_matches']:
+            problems.append(f'every frame published holds no matches (last: '
+                            f'{self._last.get("candidate_pairs", 0)} candidate pairs)')
+        return problems
+
+    def _stall_reason(self, window: dict, quiet: Mapping[str, object]) -> str:
+        """Return why images arrive but no frame is published."""
+        if window['drops']:
+            reasons = ', '.join(f'{reason} ({self._reporter.last_drop.get(reason, "")})'
+                                for reason in window['drops'])
+            return f'every frame is dropped: {reasons}'
+        left, right = self.config.triangulation_pair
+        missing = [camera for camera in (left, right) if camera in quiet]
+        if missing:
+            return f'images arrive but none is matched: waiting for images of ' \
+                   f'{" and ".join(missing)}'
+        stamps = self.arrivals.last_stamp_s
+        last_left, last_right = stamps[left], stamps[right]
+        if last_left is not None and last_right is not None:
+            tolerance = float(getattr(self.config, 'sync_tolerance_s', 0.0))
+            difference_ms = 1e3 * abs(last_right - last_left)
+            return (f'{left} and {right} images arrive but no stamps pair: last {left} '
+                    f'{last_left:.3f} s, {right} {last_right:.3f} s, difference '
+                    f'{difference_ms:.0f} ms > sync_tolerance_s {tolerance:g}')
+        return 'images arrive but no frame set is complete'

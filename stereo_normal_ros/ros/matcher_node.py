@@ -33,6 +33,8 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 
+from stereo_normal_ros.core.kernels import matching as matching_kernels, NUMBA_UNAVAILABLE
+from stereo_normal_ros.core.kernels.warmup import BackgroundWarmUp
 from stereo_normal_ros.ros.frame_matching import FrameMatcher, PAIR_FIELDS
 from stereo_normal_ros.ros.matcher_config import (
     image_topic, matcher_config_from_parameters, MatcherNodeConfig, NODE_NAME, PARAMETERS)
@@ -50,6 +52,7 @@ class MatcherNode(NodeShell):
         super().__init__(NODE_NAME, PARAMETERS, drop_noun='frame', **kwargs)
         # Built by configure, released by cleanup.
         self.matching: Any = None
+        self.kernel_warm_up: Any = None
         # In-process consumers of the pairs (ros/pipeline_node.py), kept
         # across cleanup and configure.
         self._pair_consumers: list = []
@@ -111,7 +114,10 @@ class MatcherNode(NodeShell):
             f'{", ".join(self.camera_names)}')
 
     def release(self) -> None:
-        """Stop the detection threads and drop the matcher."""
+        """Stop the detection threads (and give the kernels' warm-up up); drop the matcher."""
+        if self.kernel_warm_up is not None:
+            self.kernel_warm_up.cancel()
+            self.kernel_warm_up = None
         if self.matching is not None:
             self.matching.shut_down()
         self.matching = None
@@ -140,13 +146,42 @@ class MatcherNode(NodeShell):
         return self.matching.counts()
 
     def report(self) -> DiagnosticReport:
-        """Return the node's /diagnostics status."""
-        return self.matching.report()
+        """Return the node's /diagnostics status (silence and stalls over two periods)."""
+        return self.matching.report(2.0 * float(self.value('diagnostics_period_s')))
+
+    def start_kernel_warm_up(self) -> None:
+        """Compile (or load) the matching kernels in the background; numpy matches meanwhile."""
+        if self.matching is None or self.kernel_warm_up is not None:
+            return
+        if NUMBA_UNAVAILABLE:
+            self.reporter.warn(NUMBA_UNAVAILABLE)
+            return
+        self.reporter.info('kernels: the numpy kernels match while the numba kernels compile, '
+                           'or load from the cache, in the background')
+
+        def warm_up() -> None:
+            report = matching_kernels.warm_up()
+            how = 'loaded from cache' if report['loaded_from_cache'] else 'compiled'
+            self.reporter.info(f'matching kernels: numba {report["version"]}, {how} in '
+                               f'{report["seconds"]:.2f} s')
+
+        def ready(seconds: float) -> None:
+            self.reporter.info(
+                f'kernels: switched from numpy to numba after {seconds:.2f} s; numpy matched '
+                f'{self.reporter.counts["frames_published"]} frames')
+
+        self.kernel_warm_up = BackgroundWarmUp(
+            [('matching', warm_up)], ready,
+            lambda name, exc: self.reporter.warn(
+                f'the numba {name} kernels failed ({exc!r}); the numpy kernels match on'))
+        self.kernel_warm_up.start()
 
 
 def main(args: Sequence[str] | None = None) -> int:
     """Run the node until shutdown (``ros2 run stereo_normal_ros stereo_matcher_node``)."""
-    return run_node(MatcherNode, NODE_NAME, args=args)
+    # The kernels compile in the background: numpy matches the first frames.
+    return run_node(MatcherNode, NODE_NAME, args=args,
+                    prepare=lambda node: node.start_kernel_warm_up())
 
 
 if __name__ == '__main__':

@@ -109,7 +109,8 @@ class NodeShell(LifecycleNodeMixin, Node):
                  drop_noun: str = 'message', **kwargs: Any) -> None:
         Node.__init__(self, node_name, **kwargs)
         self.default_name = node_name
-        self.reporter = Reporter(self.get_logger(), drop_noun=drop_noun, clock=self.now_s)
+        self.reporter = Reporter(self.get_logger(), drop_noun=drop_noun, clock=self.now_s,
+                                 alive=self.context.ok, name=self.get_logger().name)
         self.declared = declare_specs(self, specs)
         self.camera_names = tuple(self.value('camera_names') or ())
         self.configured = False

@@ -85,7 +85,14 @@ def main(args: Sequence[str] | None = None) -> int:
     # As the triangulation node's own main(): the kernel is warmed up once
     # both nodes exist, so that a signal meanwhile is a clean shutdown.
     return run_node(make_nodes, PIPELINE_NAME, args=args,
-                    prepare=lambda nodes: nodes[1].warm_up_kernel())
+                    prepare=_warm_up)
+
+
+def _warm_up(nodes: tuple[MatcherNode, TriangulationNode]) -> None:
+    """Start both nodes' kernel warm-ups in the background (numpy serves meanwhile)."""
+    matcher, triangulation = nodes
+    triangulation.warm_up_kernel()
+    matcher.start_kernel_warm_up()
 
 
 if __name__ == '__main__':

@@ -3,8 +3,8 @@
 """
 How the package's nodes run as processes: signals, memory, warnings, the spin loop.
 
-The executables (``triangulation_node``, ``stereo_matcher_node``,
-``stereo_pipeline_node``) call :func:`run_node` from their ``main()``.
+Both executables (``triangulation_node``, ``stereo_matcher_node``) call
+:func:`run_node` from their ``main()``.
 """
 
 import ctypes
@@ -17,12 +17,11 @@ import warnings
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
-__all__ = ['linger', 'retain_freed_memory', 'route_warnings_to', 'run_node']
+__all__ = ['SPIN_TIMEOUT_S', 'linger', 'retain_freed_memory', 'route_warnings_to', 'run_node']
 
 _LOG_THROTTLE_S = 5.0
-#: After a lifecycle shutdown, how long the node still answers (the transition's response).
-_FINALIZED_LINGER_S = 0.3
 
 
 # glibc mallopt parameters (malloc.h).
@@ -58,29 +57,48 @@ def route_warnings_to(logger):
     warnings.showwarning = show
 
 
+class _Interrupts:
+    """
+    SIGINT and SIGTERM as a request: the run loop shuts down, in order, at its next turn.
+
+    rclpy's own handlers are not installed (``SignalHandlerOptions.NO``):
+    they would shut the context down at once, from the signal, while the
+    node still publishes and logs (``RCLError: publisher's context is
+    invalid``, "Failed to publish log message to rosout"). This handler only
+    counts; the loop sees the count within one ``spin_once`` timeout and
+    destroys the node before it shuts rclpy down. ``ros2 launch`` forwards a
+    terminal's Ctrl-C to the node, which got its own already: a second
+    signal is counted and changes nothing.
+    """
+
+    def __init__(self):
+        self.count = 0
+        self.abandon = False
+
+    def __call__(self, signum, frame):
+        self.count += 1
+        if self.abandon:
+            # The node is still being built (a second on a busy machine): end
+            # the process at once, as the executables' early handlers do.
+            # Nothing runs yet that would need shutting down; an exception
+            # raised from here could land anywhere (a __del__ prints it).
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(0)
+
+
+#: The run loop's longest wait for work: how late it notices a signal, s.
+SPIN_TIMEOUT_S = 0.1
+# After a lifecycle shutdown the loop answers this long more: the response
+# of ~/change_state is still on its way out.
+_FINALIZED_LINGER_S = 0.3
+
+
 def linger(executor, seconds):
     """Spin ``executor`` for ``seconds`` more (rclpy's answers on their way out)."""
     deadline = time.monotonic() + seconds
     while rclpy.ok() and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
-
-
-class _Interrupts:
-    """
-    SIGINT without KeyboardInterrupt: the first asks for shutdown, the rest are ignored.
-
-    ``ros2 launch`` forwards a terminal's Ctrl-C to the node, which got its
-    own already: two SIGINTs in quick succession. rclpy's handler shuts the
-    context down (so spinning ends with ExternalShutdownException) and then
-    calls this one, which never raises into whatever Python code runs then
-    (``destroy_node`` among others).
-    """
-
-    def __init__(self):
-        self.count = 0
-
-    def __call__(self, signum, frame):
-        self.count += 1
 
 
 def run_node(make_node, node_name, *, args=None, prepare=None):
@@ -89,9 +107,12 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
 
     ``rclpy.init``, ``make_node()``, spin until a signal or the node's
     lifecycle ``shutdown`` (``node.finalized``), then destroy and shut down. SIGINT
-    never raises KeyboardInterrupt (see :class:`_Interrupts`); SIGTERM shuts
-    down through rclpy. A ``ValueError`` from ``make_node`` is a configuration
-    mistake: one line on stderr and exit code 1.
+    and SIGTERM never raise KeyboardInterrupt: they end the loop within
+    :data:`SPIN_TIMEOUT_S`, and the node is destroyed while its context is
+    still valid (see :class:`_Interrupts`); one while rclpy initialises or
+    the node is built ends the process at once with exit code 0. A
+    ``ValueError`` from ``make_node`` is a configuration mistake: one line
+    on stderr and exit code 1.
 
     Parameters
     ----------
@@ -104,8 +125,7 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
         Command-line arguments for ``rclpy.init``.
     prepare : callable, optional
         Called with what ``make_node`` returned before it spins (e.g. to
-        compile a kernel): a signal meanwhile is a clean shutdown of a node
-        that exists.
+        start compiling a kernel in the background); it must return at once.
 
     Returns
     -------
@@ -122,23 +142,23 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
     code = 0
     nodes = ()
     try:
-        rclpy.init(args=args)
+        interrupts.abandon = True
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = make_node()
         nodes = tuple(node) if isinstance(node, tuple) else (node,)
+        interrupts.abandon = False
         route_warnings_to(nodes[0].get_logger())
-        if prepare is not None:
+        if prepare is not None and not interrupts.count:
             prepare(node)
-        # A signal during prepare (a first compilation takes seconds) has shut
-        # the context down already: then there is nothing to spin.
         if rclpy.ok() and not interrupts.count:
             executor = SingleThreadedExecutor()
             for each in nodes:
                 executor.add_node(each)
 
-            def finalized() -> bool:
+            def finalized():
                 return any(getattr(each, 'finalized', False) for each in nodes)
             while rclpy.ok() and not interrupts.count and not finalized():
-                executor.spin_once(timeout_sec=0.5)
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
             if finalized():
                 linger(executor, _FINALIZED_LINGER_S)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -148,12 +168,12 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
         print(f'[{node_name}] error: invalid configuration: {exc}', file=sys.stderr)
         code = 1
     except Exception:   # noqa: B902 - re-raised unless a signal caused it
-        # A signal shuts the rcl context down at once: whatever rclpy call ran
-        # then (creating a publisher, publishing) fails with an RCLError.
-        # That is the shutdown the user asked for, not an error.
+        # After a signal the process is going down: an rclpy call that fails
+        # then is part of the shutdown the user asked for, not an error.
         if not interrupts.count and rclpy.ok():
             raise
     finally:
+        interrupts.abandon = False
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         for each in reversed(nodes):

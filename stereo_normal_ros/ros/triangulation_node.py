@@ -44,17 +44,18 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_srvs.srv import Trigger
 
 from stereo_normal_ros.core.kernels import NUMBA_UNAVAILABLE
+from stereo_normal_ros.core.kernels.warmup import BackgroundWarmUp
 from stereo_normal_ros.ros.correction_service import CorrectionService
 from stereo_normal_ros.ros.node_base import NodeShell
 from stereo_normal_ros.ros.pair_path import PairPath, POINT_FIELDS
 from stereo_normal_ros.ros.reference_marks import ReferenceMarks
-from stereo_normal_ros.ros.reporting import DiagnosticReport
+from stereo_normal_ros.ros.reporting import DiagnosticReport, Progress
 from stereo_normal_ros.ros.runtime import run_node
 from stereo_normal_ros.ros.tracks import track_config_from_parameters, TrackHandler
 from stereo_normal_ros.ros.triangulation_config import (
     config_from_parameters, NODE_NAME, NodeConfig, PARAMETERS)
 from stereo_normal_ros.ros.triangulation_report import (
-    triangulation_report, triangulation_status)
+    stall_texts, triangulation_report, triangulation_status)
 
 __all__ = ['NODE_NAME', 'POINT_FIELDS', 'TriangulationNode', 'main']
 
@@ -67,6 +68,10 @@ class TriangulationNode(NodeShell):
         super().__init__(NODE_NAME, PARAMETERS, **kwargs)
         self._warm_up = warm_up_kernel
         self._pairs_in_process = pairs_in_process
+        self.kernel_warm_up: Any = None
+        # What arrived and what was answered over the last two periods.
+        self._progress = {topic: Progress(2) for topic in ('keypoint_pairs', 'keypoint_tracks')}
+        self._windows: dict = {}
         # The handlers: built by configure, released by cleanup (None meanwhile;
         # every callback that uses them runs only while configured).
         self.pairs: Any = None
@@ -139,7 +144,10 @@ class TriangulationNode(NodeShell):
             self.warm_up_kernel()
 
     def release(self) -> None:
-        """Stop the workers (the correction, a file's load) and drop the handlers."""
+        """Stop the workers (the correction, a file's load, the kernels' warm-up); drop them."""
+        if self.kernel_warm_up is not None:
+            self.kernel_warm_up.cancel()
+            self.kernel_warm_up = None
         if self.correction is not None:
             self.correction.cancel()
             self.marks.cancel()
@@ -155,16 +163,32 @@ class TriangulationNode(NodeShell):
         return self.pairs.config
 
     def warm_up_kernel(self) -> None:
-        """Compile the kernels, or load them from numba's cache, before the first pair."""
+        """Compile the kernels, or load them from numba's cache, in the background."""
         self._warm_up = True    # at every configure from now on (then from the cache)
-        if self.pairs is None:
-            return              # unconfigured: configure warms them up
+        if self.pairs is not None:
+            self.start_kernel_warm_up()
+        # else unconfigured: configure starts it
+
+    def start_kernel_warm_up(self) -> None:
+        """Compile (or load) the kernels in the background; numpy answers meanwhile."""
+        if self.pairs is None or self.kernel_warm_up is not None:
+            return
         if NUMBA_UNAVAILABLE:
-            # One line for both kernels: each falls back to its numpy reference.
             self.reporter.warn(NUMBA_UNAVAILABLE)
             return
-        self.warm_up_tracks_kernel()
-        self.pairs.warm_up()
+        self.reporter.info('kernels: the numpy kernels answer while the numba kernels '
+                           'compile, or load from the cache, in the background')
+        self.kernel_warm_up = BackgroundWarmUp(
+            [('tracks', self.warm_up_tracks_kernel), ('pairs', self.pairs.warm_up)],
+            self._kernels_ready)
+        self.kernel_warm_up.start()
+
+    def _kernels_ready(self, seconds: float) -> None:
+        counts = self.reporter.counts
+        self.reporter.info(
+            f'kernels: switched from numpy to numba after {seconds:.2f} s; numpy answered '
+            f'{counts["messages_published"]} points and '
+            f'{counts["track_messages_published"]} track_points messages')
 
     def warm_up_tracks_kernel(self) -> None:
         """Compile the tracks kernel, or load it from numba's cache, before the first track."""
@@ -310,16 +334,29 @@ class TriangulationNode(NodeShell):
 
     def report(self) -> DiagnosticReport:
         """Return the node's /diagnostics status."""
-        return triangulation_report(self.pairs, self.marks, self.tracks, self.reporter.counts,
-                                    self.unmatched_writers(), self.correction.running)
+        warm_up = self.kernel_warm_up
+        return triangulation_report(
+            self.pairs, self.marks, self.tracks, self.reporter.counts, self.unmatched_writers(),
+            self.correction.running, stall_texts(self._windows, self.reporter.last_drop),
+            kernel=warm_up.serving if warm_up is not None else '')
+
+    def publish_diagnostics(self) -> None:
+        """Take the period's progress of each input, then publish the report (while active)."""
+        counts = self.reporter.counts
+        self._windows = {
+            'keypoint_pairs': self._progress['keypoint_pairs'].update(
+                counts, 'messages_received', 'messages_published'),
+            'keypoint_tracks': self._progress['keypoint_tracks'].update(
+                counts, 'track_messages_received', 'track_messages_published')}
+        super().publish_diagnostics()
 
 
 def main(args: Sequence[str] | None = None) -> int:
     """Run the node until shutdown (``ros2 run stereo_normal_ros triangulation_node``)."""
     def make_node() -> TriangulationNode:
         return TriangulationNode(warm_up_kernel=False)
-    # The kernel is warmed up once the node exists: a signal during a first
-    # compilation (seconds) is then a clean shutdown of a node that exists.
+    # The kernels compile in the background once the node exists; the numpy
+    # kernels answer from the first message on.
     return run_node(make_node, NODE_NAME, args=args,
                     prepare=lambda node: node.warm_up_kernel())
 

@@ -305,6 +305,10 @@ class Measurer:
                     publisher.publish(camera_info_message(self.scene, name, header))
             return self.rig_ready
         self.spin_until(ready, START_TIMEOUT_S, 'the node to report rig_ready on /diagnostics')
+        # The node answers with the numpy kernels while numba compiles or loads
+        # in the background: measure the compiled ones (no key: no numba).
+        self.spin_until(lambda: self.diagnostics.get('kernel', 'numba') == 'numba',
+                        START_TIMEOUT_S, 'the node to report kernel numba on /diagnostics')
 
     def wait_final_diagnostics(self, predicate):
         """
