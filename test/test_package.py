@@ -304,7 +304,8 @@ def test_both_launch_files_take_the_lifecycle_arguments_with_the_same_defaults()
     single, pipeline = (_argument_defaults(p) for p in (LAUNCH_FILE, PIPELINE_LAUNCH_FILE))
     assert list(single) == LIFECYCLE_ARGUMENTS + ['fastdds_profile']
     assert list(pipeline)[:5] == LIFECYCLE_ARGUMENTS
-    assert {k: pipeline[k] for k in LIFECYCLE_ARGUMENTS} == single
+    assert {k: pipeline[k] for k in LIFECYCLE_ARGUMENTS} == {
+        k: single[k] for k in LIFECYCLE_ARGUMENTS}
     assert single['autostart'] == "'true'" and single['use_sim_time'] == "'false'"
     assert single['namespace'] == "''" and single['log_level'] == "'info'"
 

@@ -118,6 +118,7 @@ class FrameMatcher:
         self._publish_pairs = publish_pairs
         self._publish_tracks = publish_tracks
         self._pair_consumers: list = []
+        self.closing = False
         self._last: dict = {}
         self.principal_points: dict[str, Any] = dict.fromkeys(self._names)
         self.rectifiers = {camera: Rectifier() for camera in self._names} \
@@ -174,10 +175,17 @@ class FrameMatcher:
         """
         self._pair_consumers.append(consume)
 
-    def shut_down(self) -> None:
-        """Finish the frame being matched, then stop the matching and detection threads."""
-        self.worker.close()
-        self._pool.shutdown(wait=True)
+    def shut_down(self, wait: bool = True) -> None:
+        """
+        Stop the matching and detection threads (``wait``: after the frame being matched).
+
+        Without waiting, a frame still being matched is abandoned: what it
+        then fails to publish (the node's publishers are going) is counted as
+        ``interrupted_by_shutdown``, not as an error.
+        """
+        self.closing = True
+        self.worker.close(wait=wait)
+        self._pool.shutdown(wait=wait, cancel_futures=True)
 
     def restart_sync(self) -> None:
         """Give up every incomplete frame set (the clock went back): start afresh."""
@@ -284,6 +292,14 @@ class FrameMatcher:
         return gray
 
     def _on_frame_set(self, frames: Mapping[str, Any]) -> None:
+        try:
+            self._match_set(frames)
+        except Exception:   # noqa: B902 - re-raised unless the matcher is shutting down
+            if not self.closing:
+                raise
+            self._counts['interrupted_by_shutdown'] += 1
+
+    def _match_set(self, frames: Mapping[str, Any]) -> None:
         started = time.perf_counter()
         config = self.config
         depth = config.mono16_bit_depth

@@ -68,13 +68,13 @@ class NewestWorker:
             return self._condition.wait_for(
                 lambda: not self.busy and not self._has_waiting, timeout)
 
-    def close(self) -> None:
-        """Finish the current item, drop a waiting one, stop the thread."""
+    def close(self, wait: bool = True) -> None:
+        """Drop a waiting item and stop the thread (after the current item; ``wait``: join it)."""
         with self._condition:
             self._closed = True
             self._has_waiting, self._waiting = False, None
             self._condition.notify_all()
-        if self._thread is not threading.current_thread():
+        if wait and self._thread is not threading.current_thread():
             self._thread.join()
 
     def _run(self) -> None:

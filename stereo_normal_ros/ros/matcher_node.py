@@ -115,11 +115,14 @@ class MatcherNode(NodeShell):
 
     def release(self) -> None:
         """Stop the detection threads (and give the kernels' warm-up up); drop the matcher."""
+        if self.matching is not None:
+            # Not waiting for a frame being matched (the numpy kernels take a
+            # while before numba is ready): a Ctrl-C ends the node at once.
+            self.matching.shut_down(wait=False)
+        # After the matching threads: giving the hold up makes the next call compile.
         if self.kernel_warm_up is not None:
             self.kernel_warm_up.cancel()
             self.kernel_warm_up = None
-        if self.matching is not None:
-            self.matching.shut_down()
         self.matching = None
 
     def clock_jumped_back(self) -> None:

@@ -272,9 +272,11 @@ class NodeShell(LifecycleNodeMixin, Node):
                                            self.timers, self.clients) if id(e) not in before]
 
     def _release(self) -> None:
-        """Destroy the entities configure created, then the shell's :meth:`release`."""
+        """Run the shell's :meth:`release` (its threads stop), then destroy what configure built."""
         self.configured = False
         self.active = False
+        # Threads of the handlers (the matcher's) may still publish: stopped first.
+        self.release()
         built, self._built, self._diagnostics_timer = self._built, [], None
         for entity in built:
             if isinstance(entity, LifecyclePublisher):
@@ -289,7 +291,6 @@ class NodeShell(LifecycleNodeMixin, Node):
                 self.destroy_timer(entity)
             elif isinstance(entity, Client):
                 self.destroy_client(entity)
-        self.release()
 
     def inactive(self, response: Any, what: str) -> Any:
         """Fill a Trigger-like ``response``: ``what`` is refused while not active."""

@@ -291,10 +291,16 @@ class TriangulationNode(NodeShell):
             self.correction.start(lambda outcome: self.post(lambda: future.set_result(outcome)))
         except ValueError as exc:
             return self._failed(response, exc)
+        correction = self.correction
         try:
             outcome = await future
         finally:
-            self.correction.job_done()
+            correction.job_done()
+        if self.correction is not correction:
+            # Cleaned up (or shut down) while it ran: nothing to apply it to.
+            response.success = False
+            response.message = 'correction dropped: the node was cleaned up while it ran'
+            return response
         try:
             summary, report = self.correction.finish(outcome)
         except ValueError as exc:

@@ -8,6 +8,7 @@ from ros_harness import Harness, keypoint_cloud, pixels
 
 from stereo_normal_ros.core import kernels
 from stereo_normal_ros.ros import pair_path
+from waiting import HANG_GUARD_S
 
 LEFT = np.array([0.30, 0.06, 0.80])
 RIGHT = np.array([0.30, -0.06, 0.80])
@@ -44,6 +45,8 @@ def harness():
 
 
 def test_the_node_publishes_the_numpy_reference_bytes(harness):
+    # The compiled kernels load in the background; numpy serves until then.
+    assert harness.node.kernel_warm_up is None or harness.node.kernel_warm_up.wait(HANG_GUARD_S)
     assert harness.node.pairs.backend is None and kernels.default_backend() == 'numba'
     published, expected, counts = _published_and_expected(harness)
     assert published == expected

@@ -76,6 +76,8 @@ def _send(matcher, camera, image, sec, nanosec=0, encoding='mono8'):
     header = Header(frame_id=camera)
     header.stamp.sec, header.stamp.nanosec = sec, nanosec
     matcher.on_image(array_to_image(image, encoding, header), camera)
+    # The matcher matches in a thread of its own: one set at a time here.
+    assert matcher.worker.idle(60.0)
 
 
 def test_pairs_go_out_while_the_third_camera_is_silent_and_tracks_wait_for_it():
@@ -161,6 +163,7 @@ def test_frames_that_are_all_dropped_say_their_reason():
                             data=bytes(24 * 128))
                 msg.header.stamp.sec = sec
                 matcher.on_image(msg, camera)
+            assert matcher.worker.idle(60.0)
             clock.now += 0.5
         report = matcher.report(2.0)
         assert report.level == WARN
