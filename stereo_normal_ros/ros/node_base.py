@@ -272,7 +272,7 @@ class NodeShell(LifecycleNodeMixin, Node):
                                            self.timers, self.clients) if id(e) not in before]
 
     def _release(self) -> None:
-        """Run the shell's :meth:`release` (its threads stop), then destroy what configure built."""
+        """Run the shell's :meth:`release` (threads stop), then destroy what configure built."""
         self.configured = False
         self.active = False
         # Threads of the handlers (the matcher's) may still publish: stopped first.
