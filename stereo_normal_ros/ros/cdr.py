@@ -35,7 +35,9 @@ sequence is a uint32 count and its elements.
 """
 
 import collections
+from collections.abc import Iterable
 import struct
+from typing import Any
 
 import numpy as np
 
@@ -66,8 +68,9 @@ class CloudView:
     __slots__ = ('header', 'height', 'width', 'fields', 'is_bigendian', 'point_step',
                  'row_step', 'data', 'is_dense', 'layout')
 
-    def __init__(self, header, height, width, fields, is_bigendian, point_step, row_step,
-                 data, is_dense):
+    def __init__(self, header: Header, height: int, width: int, fields: tuple[Field, ...],
+                 is_bigendian: bool, point_step: int, row_step: int, data: memoryview,
+                 is_dense: bool) -> None:
         self.header = header
         self.height = height
         self.width = width
@@ -137,7 +140,7 @@ class CloudReader:
     def __init__(self):
         self._last = None      # (encapsulation + layout bytes, parsed layout)
 
-    def read(self, serialized):
+    def read(self, serialized: bytes) -> Any:
         """Return what :func:`read_cloud` returns for `serialized`."""
         view = self._parse(serialized)
         if view is not None:
@@ -213,7 +216,7 @@ def _read_layout(reader, formats):
     return height, width, tuple(fields), bool(is_bigendian), point_step, row_step, size
 
 
-def read_cloud(serialized):
+def read_cloud(serialized: bytes) -> Any:
     """
     Read a serialized PointCloud2 (what a ``raw=True`` subscription receives).
 
@@ -403,7 +406,7 @@ class CloudRecordWriter:
 
     """
 
-    def __init__(self, field_names):
+    def __init__(self, field_names: Iterable[str]) -> None:
         names = tuple(field_names)
         if not names or len(set(names)) != len(names) or \
                 not all(isinstance(name, str) and name for name in names):
@@ -416,7 +419,7 @@ class CloudRecordWriter:
         self._prefix = 0
         self._capacity = 0
         self._asked = 0
-        self._offsets = None
+        self._offsets: Any = None     # (stamp, width, row_step, size) positions
 
     def _build_prefix(self, frame_id):
         writer = _Writer()
@@ -452,7 +455,7 @@ class CloudRecordWriter:
             self._buffer[:len(prefix)] = prefix
             self._prefix, self._capacity, self._frame_id = len(prefix), capacity, frame_id
 
-    def columns(self, frame_id, count):
+    def columns(self, frame_id: str, count: int) -> np.ndarray:
         """
         Return the data for `count` points as a writeable (count, K) float32 view.
 
@@ -465,7 +468,7 @@ class CloudRecordWriter:
         return np.frombuffer(self._buffer, dtype='<f4', count=count * self._width,
                              offset=self._prefix).reshape(count, self._width)
 
-    def serialized(self, stamp, count, dense):
+    def serialized(self, stamp: Any, count: int, dense: bool) -> bytes:
         """
         Return the message as bytes: the first `count` rows of :meth:`columns`.
 

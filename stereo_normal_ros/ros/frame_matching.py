@@ -25,7 +25,7 @@ the pair's first camera against each other one; it hands the clouds to the
 from concurrent.futures import ThreadPoolExecutor
 import os
 import time
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, cast, Mapping
 
 import numpy as np
 from std_msgs.msg import Header
@@ -230,7 +230,7 @@ class FrameMatcher:
         self.stream.arrived(camera, stamp_ns)
         self.arrivals.arrived(camera, sec + 1e-9 * nanosec)
         if self._approximate:
-            sets = self.sync.add(camera, stamp_ns, msg)
+            sets = cast(ApproximateTimeSynchronizer, self.sync).add(camera, stamp_ns, msg)
         else:
             sets = self._exact_sets(camera, (sec, nanosec), msg)
         for frames, difference_ns in sets:
@@ -245,7 +245,7 @@ class FrameMatcher:
 
     def _exact_sets(self, camera: str, stamp: tuple, msg: Any) -> list:
         """Return the sets that frame completes: every camera's, or the pair's alone."""
-        frames = self.sync.add(camera, stamp, msg)
+        frames = cast(ExactTimeSynchronizer, self.sync).add(camera, stamp, msg)
         if frames is not None:
             self._pair_waiting.pop(stamp, None)
             if self._pair_done is not None and stamp <= self._pair_done:

@@ -14,9 +14,11 @@ cannot be read raises `ImageFormatError`, whose ``reason`` is one of
 
 import array
 import types
+from typing import Any, Literal
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
@@ -62,14 +64,14 @@ class ImageFormatError(ValueError):
 
     """
 
-    def __init__(self, reason, message):
+    def __init__(self, reason: str, message: str) -> None:
         if reason not in IMAGE_FORMAT_ERROR_REASONS:
             raise ValueError(f'unknown ImageFormatError reason {reason!r}')
         super().__init__(message)
         self.reason = reason
 
 
-def image_to_array(msg):
+def image_to_array(msg: Any) -> np.ndarray:
     """
     Return the pixels of a sensor_msgs/Image as a read-only numpy view.
 
@@ -116,12 +118,12 @@ def image_to_array(msg):
     dtype = np.dtype(np.uint8) if depth == 1 else np.dtype('>u2' if msg.is_bigendian else '<u2')
     shape = (height, width) if channels == 1 else (height, width, channels)
     strides = (step, depth) if channels == 1 else (step, channels * depth, depth)
-    view = np.ndarray(shape=shape, dtype=dtype, buffer=msg.data, strides=strides)
+    view: np.ndarray = np.ndarray(shape=shape, dtype=dtype, buffer=msg.data, strides=strides)
     view.flags.writeable = False
     return view
 
 
-def image_to_gray(msg, mono16_bit_depth=16):
+def image_to_gray(msg: Any, mono16_bit_depth: int = 16) -> np.ndarray:
     """
     Return a sensor_msgs/Image as a single-channel uint8 array.
 
@@ -161,7 +163,8 @@ def image_to_gray(msg, mono16_bit_depth=16):
     return cv2.cvtColor(pixels, _TO_GRAY[encoding])
 
 
-def array_to_image(pixels, encoding, header=None, *, step=None, big_endian=False):
+def array_to_image(pixels: npt.ArrayLike, encoding: str, header: Any = None, *,
+                   step: int | None = None, big_endian: bool = False) -> Image:
     """
     Build a sensor_msgs/Image from a numpy array.
 
@@ -210,7 +213,7 @@ def array_to_image(pixels, encoding, header=None, *, step=None, big_endian=False
     data = array.array('B', b'\0') * (height * step)
     rows = np.frombuffer(data, dtype=np.uint8).reshape(height, step) if height else None
     if rows is not None and row_bytes:
-        order = '>' if big_endian and depth == 2 else '<'
+        order: Literal['>', '<'] = '>' if big_endian and depth == 2 else '<'
         packed = np.ascontiguousarray(pixels, dtype=np.dtype(expected_dtype).newbyteorder(order))
         rows[:, :row_bytes] = packed.reshape(height, -1).view(np.uint8)
     msg = Image(check_fields=True)

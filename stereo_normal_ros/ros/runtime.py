@@ -7,16 +7,18 @@ Both executables (``triangulation_node``, ``stereo_matcher_node``) call
 :func:`run_node` from their ``main()``.
 """
 
+from collections.abc import Callable, Sequence
 import ctypes
 import ctypes.util
 import os
 import signal
 import sys
 import time
+from typing import Any
 import warnings
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['SPIN_TIMEOUT_S', 'linger', 'retain_freed_memory', 'route_warnings_to', 'run_node']
@@ -29,7 +31,8 @@ _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
 
 
-def retain_freed_memory(mmap_threshold=32 * 2 ** 20, trim_threshold=128 * 2 ** 20):
+def retain_freed_memory(mmap_threshold: int = 32 * 2 ** 20,
+                        trim_threshold: int = 128 * 2 ** 20) -> bool:
     """
     Make glibc keep freed memory for reuse instead of returning it at once.
 
@@ -49,7 +52,7 @@ def retain_freed_memory(mmap_threshold=32 * 2 ** 20, trim_threshold=128 * 2 ** 2
         bool(mallopt(_M_TRIM_THRESHOLD, int(trim_threshold)))
 
 
-def route_warnings_to(logger):
+def route_warnings_to(logger: Any) -> None:
     """Send Python warnings (numpy's RuntimeWarning among them) to ``logger``, once each."""
     def show(message, category, filename, lineno, file=None, line=None):
         logger.warn(f'{category.__name__}: {message} ({os.path.basename(filename)}:{lineno})',
@@ -94,14 +97,15 @@ SPIN_TIMEOUT_S = 0.1
 _FINALIZED_LINGER_S = 0.3
 
 
-def linger(executor, seconds):
+def linger(executor: Executor, seconds: float) -> None:
     """Spin ``executor`` for ``seconds`` more (rclpy's answers on their way out)."""
     deadline = time.monotonic() + seconds
     while rclpy.ok() and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
 
 
-def run_node(make_node, node_name, *, args=None, prepare=None):
+def run_node(make_node: Callable[[], Any], node_name: str, *, args: Sequence[str] | None = None,
+             prepare: Callable[[Any], object] | None = None) -> int:
     """
     Run a node until shutdown: the ``main()`` of the package's executables.
 
@@ -140,10 +144,11 @@ def run_node(make_node, node_name, *, args=None, prepare=None):
     signal.signal(signal.SIGINT, interrupts)
     signal.signal(signal.SIGTERM, interrupts)
     code = 0
-    nodes = ()
+    nodes: tuple[Any, ...] = ()
     try:
         interrupts.abandon = True
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=None if args is None else list(args),
+                   signal_handler_options=SignalHandlerOptions.NO)
         node = make_node()
         nodes = tuple(node) if isinstance(node, tuple) else (node,)
         interrupts.abandon = False

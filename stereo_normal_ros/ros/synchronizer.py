@@ -29,6 +29,8 @@ and in order (message_filters' ApproximateTime policy is its model).
 """
 
 import collections
+from collections.abc import Iterable
+from typing import Any
 
 __all__ = ['ApproximateTimeSynchronizer', 'ExactTimeSynchronizer']
 
@@ -54,7 +56,7 @@ class ExactTimeSynchronizer:
 
     """
 
-    def __init__(self, names, queue_size=10):
+    def __init__(self, names: Iterable[str], queue_size: int = 10) -> None:
         names = tuple(names)
         if len(names) < 2 or len(set(names)) != len(names):
             raise ValueError(f'names must be two or more distinct cameras, got {list(names)}')
@@ -62,21 +64,22 @@ class ExactTimeSynchronizer:
             raise ValueError(f'queue_size must be >= 1, got {queue_size!r}')
         self.names = names
         self.queue_size = int(queue_size)
-        self.counts = collections.Counter()
-        self._pending = collections.OrderedDict()       # stamp -> {name: frame}
-        self._last_completed = None
-        self._latest = {}                               # name -> newest stamp seen
+        self.counts: collections.Counter[str] = collections.Counter()
+        # stamp -> {name: frame}
+        self._pending: collections.OrderedDict[Any, dict[str, Any]] = collections.OrderedDict()
+        self._last_completed: Any = None
+        self._latest: dict[str, Any] = {}                               # name -> newest stamp seen
 
     @property
-    def pending(self):
+    def pending(self) -> int:
         """Return the number of incomplete stamps waiting."""
         return len(self._pending)
 
-    def unmatched(self):
+    def unmatched(self) -> int:
         """Return the number of frames given up without their partners, all cameras."""
         return sum(v for k, v in self.counts.items() if k.startswith(('unmatched.', 'late.')))
 
-    def add(self, name, stamp, frame):
+    def add(self, name: str, stamp: Any, frame: Any) -> dict[str, Any] | None:
         """
         Add one camera's frame; return the complete set it finishes, if any.
 
@@ -138,7 +141,7 @@ class ExactTimeSynchronizer:
         self.counts['sets_completed'] += 1
         return frames
 
-    def restart(self):
+    def restart(self) -> None:
         """Give up every pending stamp and forget the stamps seen (time went back)."""
         for older in list(self._pending):
             self._give_up(older)
@@ -191,7 +194,8 @@ class ApproximateTimeSynchronizer:
 
     """
 
-    def __init__(self, names, reference, tolerance_ns, queue_size=10):
+    def __init__(self, names: Iterable[str], reference: str, tolerance_ns: int,
+                 queue_size: int = 10) -> None:
         names = tuple(names)
         if len(names) < 2 or len(set(names)) != len(names):
             raise ValueError(f'names must be two or more distinct cameras, got {list(names)}')
@@ -204,22 +208,24 @@ class ApproximateTimeSynchronizer:
         self.reference = reference
         self.tolerance_ns = int(tolerance_ns)
         self.queue_size = int(queue_size)
-        self.counts = collections.Counter()
-        self.last_stamps = {}
+        self.counts: collections.Counter[str] = collections.Counter()
+        self.last_stamps: dict[str, int] = {}
         self._others = tuple(n for n in names if n != reference)
-        self._queues = {n: collections.deque() for n in names}     # (stamp, frame)
-        self._intervals = {n: collections.deque(maxlen=8) for n in names}
+        self._queues: dict[str, collections.deque[tuple[int, Any]]] = {
+            n: collections.deque() for n in names}     # (stamp, frame)
+        self._intervals: dict[str, collections.deque[int]] = {
+            n: collections.deque(maxlen=8) for n in names}
 
     @property
-    def pending(self):
+    def pending(self) -> int:
         """Return the number of frames waiting, all cameras."""
         return sum(len(q) for q in self._queues.values())
 
-    def unmatched(self):
+    def unmatched(self) -> int:
         """Return the number of frames given up without their partners, all cameras."""
         return sum(v for k, v in self.counts.items() if k.startswith('unmatched.'))
 
-    def restart(self):
+    def restart(self) -> None:
         """Give up every waiting frame; forget the stamps and intervals seen (time went back)."""
         for name, queue in self._queues.items():
             if queue:
@@ -228,7 +234,7 @@ class ApproximateTimeSynchronizer:
             self._intervals[name].clear()
         self.last_stamps.clear()
 
-    def add(self, name, stamp, frame):
+    def add(self, name: str, stamp: int, frame: Any) -> list[tuple[dict[str, Any], int]]:
         """
         Add one camera's frame; return the sets it decides.
 

@@ -18,13 +18,15 @@ No rclpy here: messages in, messages out, plain values for diagnostics.
 """
 
 import collections
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 import math
 from typing import Any, Mapping
 
 import numpy as np
 
-from stereo_normal_ros.core.drift import estimate_drift
+from stereo_normal_ros.core.drift import DriftEstimate, estimate_drift
+from stereo_normal_ros.core.geometry import NormalStereoRig
 from stereo_normal_ros.core.kernels import (
     NUMBA_UNAVAILABLE, TrackKernel, triangulate_track_records)
 from stereo_normal_ros.core.kernels.tracks import INVALID_REASONS, warm_up
@@ -135,7 +137,7 @@ class TrackGeometry:
     reference_pair: tuple
 
 
-def build_track_geometry(config, models):
+def build_track_geometry(config: NodeConfig, models: Mapping[str, Any]) -> TrackGeometry:
     """
     Build the n-camera rig from the config and every camera's model.
 
@@ -180,7 +182,7 @@ def build_track_geometry(config, models):
     return TrackGeometry(rig=rig, principal_points=centres, reference_pair=pair)
 
 
-def read_tracks(msg, camera_names):
+def read_tracks(msg: Any, camera_names: Sequence[str]) -> np.ndarray:
     """
     Read feature tracks from a PointCloud2 (one point per track).
 
@@ -217,7 +219,8 @@ def read_tracks(msg, camera_names):
     return tracks
 
 
-def tracks_inside_images(tracks, camera_names, models, margin_px):
+def tracks_inside_images(tracks: np.ndarray, camera_names: Sequence[str],
+                         models: Mapping[str, Any], margin_px: float) -> np.ndarray | None:
     """
     Return where every keypoint of a track lies within its camera's image.
 
@@ -259,7 +262,7 @@ def tracks_inside_images(tracks, camera_names, models, margin_px):
     return inside
 
 
-def add_pair_covariance(columns, rig, pixel_noise_px):
+def add_pair_covariance(columns: np.ndarray, rig: NormalStereoRig, pixel_noise_px: float) -> None:
     """Fill ``columns[:, 5:11]`` with the covariance of the pair points in ``columns``."""
     pair_covariance(rig, columns[:, 0:3], columns[:, 3], pixel_noise_px, out=columns[:, 5:11])
 
@@ -270,7 +273,7 @@ class _DriftReport:
 
     level: str              # 'ok', 'warn', 'collecting', 'undetermined'
     text: str
-    estimate: object        # DriftEstimate or None
+    estimate: DriftEstimate | None
     warnings: tuple         # camera indices above the limit with significance
 
 
@@ -289,27 +292,27 @@ class TrackHandler:
 
     """
 
-    def __init__(self, camera_names, counts):
+    def __init__(self, camera_names: Iterable[str], counts: collections.Counter) -> None:
         self._names = tuple(camera_names)
         self._counts = counts
-        self.geometry = None
-        self.status = 'waiting for camera info'
-        self._window = collections.deque()
+        self.geometry: TrackGeometry | None = None
+        self.status: str = 'waiting for camera info'
+        self._window: collections.deque[np.ndarray] = collections.deque()
         self._window_count = 0
         self._version = 0
-        self._report = None
-        self._report_key = None
+        self._report: _DriftReport | None = None
+        self._report_key: tuple | None = None
         # One reused output message each, without and with the covariance fields.
         self._writers = {False: PointCloudWriter(TRACK_POINT_FIELDS),
                          True: PointCloudWriter(TRACK_POINT_FIELDS + COVARIANCE_FIELDS)}
         self._status = np.empty(0, dtype=np.uint8)
         self._kernel = None
         self._kernel_key = None
-        self._backend = None    # the default: numba where it imports
+        self._backend: str | None = None    # the default: numba where it imports
 
     # -- geometry ----------------------------------------------------------
 
-    def rebuild(self, config, models):
+    def rebuild(self, config: NodeConfig, models: Mapping[str, Any]) -> str | None:
         """Rebuild the n-camera rig; return an error text (None when ready)."""
         try:
             self.geometry = build_track_geometry(config, models)
@@ -323,7 +326,7 @@ class TrackHandler:
         self.status = f'ready: {rig.camera_count} cameras, fx {rig.focal_length:.2f} px'
         return None
 
-    def prepare_kernel(self):
+    def prepare_kernel(self) -> tuple[bool, str]:
         """
         Compile the kernel for the rig's number of cameras, or load it from numba's cache.
 
@@ -375,7 +378,8 @@ class TrackHandler:
             reporter.drop('no_rig', f'keypoint_tracks: {exc}')
             return None
 
-    def process(self, msg, config, track_config, models):
+    def process(self, msg: Any, config: NodeConfig, track_config: TrackConfig,
+                models: Mapping[str, Any]) -> Any:
         """
         Triangulate one ``keypoint_tracks`` message into a ``track_points`` cloud.
 
@@ -462,13 +466,13 @@ class TrackHandler:
             self._window_count = limit
         self._version += 1
 
-    def window(self):
+    def window(self) -> np.ndarray:
         """Return the stored tracks of three or more views, (M, n, 2) rectified px."""
         if not self._window:
             return np.empty((0, len(self._names), 2))
         return np.concatenate(self._window)
 
-    def clear(self):
+    def clear(self) -> int:
         """Empty the window; return how many tracks it held."""
         count = self._window_count
         self._window.clear()
@@ -476,7 +480,7 @@ class TrackHandler:
         self._version += 1
         return count
 
-    def drift(self, track_config):
+    def drift(self, track_config: TrackConfig) -> _DriftReport:
         """Return the drift monitor's finding on the current window (cached)."""
         key = (self._version, track_config)
         if self._report is not None and self._report_key == key:
@@ -521,7 +525,7 @@ class TrackHandler:
                 f'significantly beyond) over {estimate.tracks_used} tracks', estimate, ())
         return self._report
 
-    def correction_tracks(self, track_config):
+    def correction_tracks(self, track_config: TrackConfig) -> np.ndarray:
         """
         Return the window's inlier tracks for the correction, (M, n, 2) rectified px.
 
@@ -536,7 +540,7 @@ class TrackHandler:
 
     # -- diagnostics ---------------------------------------------------------
 
-    def diagnostic_values(self, track_config):
+    def diagnostic_values(self, track_config: TrackConfig) -> tuple[str | None, dict[str, Any]]:
         """Return ``(warning text or None, {key: value})`` for ``/diagnostics``."""
         report = self.drift(track_config)
         values = {

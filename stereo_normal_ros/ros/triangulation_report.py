@@ -45,7 +45,7 @@ def stall_texts(windows: Mapping[str, dict], last_drop: Mapping[str, str]) -> li
 
 
 def triangulation_status(pairs: PairPath, marks: ReferenceMarks, counts: Mapping[str, int],
-                         unmatched: Mapping[str, list], drift: str = '',
+                         unmatched: Mapping[str, list], drift: Optional[str] = '',
                          stalls: Optional[list] = None) -> tuple[bytes, str]:
     """
     Return the diagnostic level and message of the node's state.
@@ -60,8 +60,8 @@ def triangulation_status(pairs: PairPath, marks: ReferenceMarks, counts: Mapping
         The node's counters.
     unmatched : mapping
         ``{topic: [node names]}`` of best-effort publishers of a reliable input.
-    drift : str
-        The drift monitor's warning ('' when none).
+    drift : str or None
+        The drift monitor's warning ('' or None when none).
     stalls : list of str, optional
         :func:`stall_texts`: inputs that arrive while nothing is answered.
 

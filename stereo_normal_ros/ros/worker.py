@@ -17,6 +17,7 @@ parent closes the pipe.
 The job functions are plain functions of arrays (no rclpy in the worker).
 """
 
+from collections.abc import Callable, Mapping, Sequence
 import json
 import os
 import pickle
@@ -24,6 +25,7 @@ import signal
 import subprocess
 import sys
 import threading
+from typing import Any
 
 import numpy as np
 
@@ -43,17 +45,17 @@ class JobOutcome:
 
     """
 
-    def __init__(self, value=None, error=''):
+    def __init__(self, value: Any = None, error: str = '') -> None:
         self.value = value
         self.error = error
 
     @property
-    def ok(self):
+    def ok(self) -> bool:
         """Return whether the job succeeded."""
         return not self.error
 
 
-def load_observations_job(path, camera_names):
+def load_observations_job(path: str, camera_names: Sequence[str]) -> np.ndarray:
     """
     Read an observation file and return its marks in pixels.
 
@@ -89,8 +91,9 @@ def load_observations_job(path, camera_names):
     return pixels
 
 
-def correction_job(offsets, centres, anchors, iterations, camera_names, pair, report_file='',
-                   weighting='none'):
+def correction_job(offsets: np.ndarray, centres: np.ndarray, anchors: np.ndarray,
+                   iterations: int, camera_names: Sequence[str], pair: tuple[int, int],
+                   report_file: str = '', weighting: str = 'none') -> dict[str, Any]:
     """
     Run the principal-point correction of the node (digital model).
 
@@ -166,7 +169,8 @@ class WorkerJob:
 
     """
 
-    def __init__(self, name, kwargs, on_done):
+    def __init__(self, name: str, kwargs: Mapping[str, Any],
+                 on_done: Callable[[JobOutcome], object]) -> None:
         if name not in JOBS:
             raise ValueError(f'unknown worker job {name!r}; known: {", ".join(JOBS)}')
         self.name = name
@@ -191,7 +195,7 @@ class WorkerJob:
         if not self._cancelled:
             self._on_done(outcome)
 
-    def cancel(self, timeout_s=2.0):
+    def cancel(self, timeout_s: float = 2.0) -> None:
         """Stop the worker (SIGTERM, then SIGKILL); ``on_done`` is not called."""
         self._cancelled = True
         if self._process.poll() is None:

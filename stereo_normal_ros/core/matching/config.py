@@ -6,9 +6,11 @@ The stereo matcher's settings: the detectors and one validated `MatcherConfig`.
 numpy only; no ROS.
 """
 
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 import math
 import types
+from typing import Any
 
 import numpy as np
 
@@ -105,7 +107,7 @@ class MatcherConfig:
     search_radius_px: int = 2
     min_correlation: float = 0.6
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         """Check every setting; raise ValueError naming the first bad one."""
         if self.detector not in DETECTORS:
             raise ValueError(f'detector must be one of {", ".join(DETECTORS)}, got '
@@ -138,7 +140,7 @@ class MatcherConfig:
                 raise ValueError(f'{name} must be true or false, got {getattr(self, name)!r}')
 
     @classmethod
-    def from_mapping(cls, values):
+    def from_mapping(cls, values: Mapping[str, Any]) -> 'MatcherConfig':
         """
         Build from a mapping of field names to values (unknown names are errors).
 

@@ -16,8 +16,10 @@ from dataclasses import dataclass
 import types
 
 import numpy as np
+import numpy.typing as npt
 
 from stereo_normal_ros.core.kernels.matching import pair_hamming_distances
+from stereo_normal_ros.core.matching.config import MatcherConfig
 
 __all__ = ['Features', 'PairMatches', 'bucket_indices', 'hamming_distances', 'match_features']
 
@@ -50,7 +52,7 @@ class Features:
     response: np.ndarray
     binary: bool
 
-    def __len__(self):
+    def __len__(self) -> int:
         """Return the number of features."""
         return self.uv.shape[0]
 
@@ -87,7 +89,7 @@ class PairMatches:
     correlation: np.ndarray
     counts: types.MappingProxyType
 
-    def __len__(self):
+    def __len__(self) -> int:
         """Return the number of matches."""
         return self.uv_a.shape[0]
 
@@ -96,7 +98,8 @@ class PairMatches:
 # Bucketing
 # --------------------------------------------------------------------------
 
-def bucket_indices(uv, response, image_size, count, grid_columns, grid_rows):
+def bucket_indices(uv: npt.ArrayLike, response: npt.ArrayLike, image_size: tuple[int, int],
+                   count: int, grid_columns: int, grid_rows: int) -> np.ndarray:
     """
     Pick up to `count` features so that they cover the image.
 
@@ -181,7 +184,7 @@ def _popcount64(x):
     return x
 
 
-def hamming_distances(words_a, words_b):
+def hamming_distances(words_a: np.ndarray, words_b: np.ndarray) -> np.ndarray:
     """
     Return the Hamming distance of each row pair of two uint64 descriptor arrays.
 
@@ -284,7 +287,9 @@ def _group_best(keys, distance, integral, grouped=False):
     return order[first], second_distance
 
 
-def match_features(features_a, features_b, config, *, direction=(1.0, 0.0), offset=(0.0, 0.0)):
+def match_features(features_a: Features, features_b: Features, config: MatcherConfig, *,
+                   direction: npt.ArrayLike = (1.0, 0.0),
+                   offset: npt.ArrayLike = (0.0, 0.0)) -> PairMatches:
     """
     Match two images' features under the epipolar, ratio and cross-check tests.
 

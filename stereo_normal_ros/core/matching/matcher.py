@@ -10,6 +10,7 @@ import math
 import operator
 import time
 import types
+from typing import Any
 
 import cv2
 import numpy as np
@@ -35,16 +36,16 @@ class StereoMatcher:
     matcher to change settings). Not thread-safe: use one per thread.
     """
 
-    def __init__(self, config):
+    def __init__(self, config: MatcherConfig) -> None:
         if not isinstance(config, MatcherConfig):
             raise ValueError(f'config must be a MatcherConfig, got {type(config).__name__}')
         self.config = config
         candidates = max(config.max_features,
                          int(math.ceil(config.candidate_factor * config.max_features)))
-        self._fast = None
+        self._fast: Any = None
         self._border = 0
         if config.detector == 'row_search':
-            self._detector = None
+            self._detector: Any = None
             self._fast = cv2.FastFeatureDetector_create(
                 threshold=config.corner_threshold, nonmaxSuppression=True)
         elif config.detector == 'orb':

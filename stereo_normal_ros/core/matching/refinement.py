@@ -9,6 +9,7 @@ numpy and the compiled correlation; no ROS.
 import numpy as np
 
 from stereo_normal_ros.core.kernels.matching import correlation_scores
+from stereo_normal_ros.core.matching.config import MatcherConfig
 
 __all__ = ['refine_along_rows']
 
@@ -21,7 +22,10 @@ def _parabola_peak(minus, centre, plus):
     return np.clip(shift, -0.5, 0.5)
 
 
-def refine_along_rows(gray_a, gray_b, uv_a, uv_b, config):
+def refine_along_rows(gray_a: np.ndarray, gray_b: np.ndarray, uv_a: np.ndarray,
+                      uv_b: np.ndarray, config: MatcherConfig
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                 dict[str, int]]:
     """
     Refine matches of a horizontal pair by patch correlation.
 
