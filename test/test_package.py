@@ -13,7 +13,7 @@ import time
 
 from catkin_pkg.package import parse_package
 import pytest
-from waiting import HANG_GUARD_S, OutputLines
+from waiting import HANG_GUARD_S, OutputLines, wait_until
 import yaml
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -199,7 +199,7 @@ def test_colcon_installs_what_ros2_run_and_launch_need(colcon_install):
     assert len(site) == 1
 
 
-def _spinning(node, context, process, name, timeout_s=30.0):
+def _spinning(node, context, process, name, timeout_s=HANG_GUARD_S):
     """Return whether node ``name`` publishes /diagnostics (it spins) within the timeout."""
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
@@ -241,9 +241,15 @@ def test_the_colcon_installed_executable_runs_the_node(colcon_install):
         # a signal while it is still being built would end it without its lines.
         assert _spinning(node, context, process, 'stereo_normal_triangulation')
         service = '/stereo_normal_triangulation/correct_principal_points'
-        services = dict(node.get_service_names_and_types_by_node(
-            'stereo_normal_triangulation', '/'))
-        assert service in services
+
+        def served():
+            from rclpy.impl.implementation_singleton import rclpy_implementation
+            try:
+                return service in dict(node.get_service_names_and_types_by_node(
+                    'stereo_normal_triangulation', '/'))
+            except rclpy_implementation.NodeNameNonExistentError:
+                return False    # its /diagnostics came before the graph knew the node
+        wait_until(served, f'the service {service}', process=process)
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
