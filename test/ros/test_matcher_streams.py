@@ -204,7 +204,7 @@ def test_right_stamps_5_ms_late_pair_within_a_10_ms_tolerance_and_not_with_none(
     try:
         _offset_frames(pipeline, pair, frames, 5_000_000, expect=False)
         assert pipeline.wait_for(
-            lambda: pipeline.matcher.counts()['images_received'] == 2 * frames)
+            lambda: pipeline.matcher.counts().get('images_received', 0) == 2 * frames)
         assert pipeline.matcher.matching.worker.idle(10.0)
         counts = pipeline.matcher.counts()
         pending = pipeline.matcher.matching.sync.pending
