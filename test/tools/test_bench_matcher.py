@@ -48,7 +48,9 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     assert [row['pipeline'] for row in result['latency']] == ['two processes', 'one process']
     for row in result['latency']:
         assert row['size'] == '741x500' and row['encoding'] == 'rgb8' and row['rate_hz'] == 30.0
-        assert row['frames'] == row['received'] == 3 and row['pairs'] > 300
+        # A matcher slower than the camera skips sets (never behind): at
+        # least one frame comes through, none twice.
+        assert row['frames'] == 3 and 1 <= row['received'] <= 3 and row['pairs'] > 300
         assert row['profile'].endswith('fastdds_large_images.xml')
         assert 0 < row['p50_ms'] <= row['p99_ms'] <= row['max_ms']
         assert 0 < row['to_pairs_p50_ms']
