@@ -94,7 +94,7 @@ class _Interrupts:
 SPIN_TIMEOUT_S = 0.1
 # After a lifecycle shutdown the loop answers this long more: the response
 # of ~/change_state is still on its way out.
-_FINALIZED_LINGER_S = 0.3
+_FINALIZED_LINGER_S = 1.0
 
 
 def linger(executor: Executor, seconds: float) -> None:

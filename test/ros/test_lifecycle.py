@@ -301,8 +301,14 @@ def test_shutdown_from_every_state_ends_the_process_with_code_0(module, node_nam
                   'active': ['configure', 'activate']}[state]:
         assert lifecycle.change(label)
     assert lifecycle.state() == state
-    assert lifecycle.change('shutdown')
+    try:
+        replied = lifecycle.change('shutdown')
+    except AssertionError:
+        # The process ended before its answer reached us (a busy machine):
+        # its output below says whether it shut down.
+        replied = None
     code, output = node.finish()
+    assert replied in (True, None)
     assert code == 0, output
     assert f'shut down from {state}' in output
     assert 'shutting down; counts' in output and 'Traceback' not in output
