@@ -66,9 +66,12 @@ def run(args):
             pairs_msg, points_msg, latency = pipeline.send(
                 {'left': pair.left, 'right': pair.right}, (frame + 1) * 10 ** 9)
             latencies.append(latency)
-        pipeline.spin_until(
-            lambda: int(pipeline.diagnostics.get('stereo_keypoint_matcher', {}).get(
-                'frames_published', '0')) >= sent, 5.0, 'the matcher diagnostics')
+        def reported():
+            # Every set sent was matched, or skipped for a newer one (never behind).
+            counts = pipeline.diagnostics.get('stereo_keypoint_matcher', {})
+            return int(counts.get('frames_published', '0')) + int(
+                counts.get('frames_skipped', '0')) >= sent
+        pipeline.spin_until(reported, 30.0, 'the matcher diagnostics')
         counts = pipeline.diagnostics['stereo_keypoint_matcher']
     except PipelineError as exc:
         print(f'demo FAILED: {exc}', flush=True)
