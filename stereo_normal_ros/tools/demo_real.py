@@ -66,6 +66,7 @@ def run(args):
             pairs_msg, points_msg, latency = pipeline.send(
                 {'left': pair.left, 'right': pair.right}, (frame + 1) * 10 ** 9)
             latencies.append(latency)
+
         def reported():
             # Every set sent was matched, or skipped for a newer one (never behind).
             counts = pipeline.diagnostics.get('stereo_keypoint_matcher', {})
