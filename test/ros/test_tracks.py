@@ -316,8 +316,10 @@ def test_a_camera_with_another_focal_length_stops_tracks_not_pairs(harness):
     assert harness.send_camera_info({'left': camera_info(), 'right': camera_info(0.12),
                                      'top': camera_info(focal=735.0)})
     assert harness.wait_for(lambda: harness.node.pairs.pair is not None)
+    # The pair's camera info can be in before top's: wait for top's verdict.
+    assert harness.wait_for(
+        lambda: 'not a normal rig: focal lengths differ' in harness.node.tracks.status)
     assert harness.node.tracks.geometry is None
-    assert 'not a normal rig: focal lengths differ' in harness.node.tracks.status
     truth = terrain(5)
     assert client.send(tracks_cloud(track_columns(truth)), timeout=0.5) == []
     assert harness.node.counts()['dropped.no_rig'] == 1
