@@ -51,6 +51,11 @@ IMAGE_FORMAT_ERROR_REASONS = types.MappingProxyType({
 
 _TO_GRAY = {'bgr8': cv2.COLOR_BGR2GRAY, 'rgb8': cv2.COLOR_RGB2GRAY,
             'bgra8': cv2.COLOR_BGRA2GRAY}
+# Per frame, image_to_array runs between large OpenCV calls, with its Python
+# paths out of the caches: the layouts and dtypes are looked up, not built.
+_LAYOUTS = dict(IMAGE_ENCODINGS)
+_UINT8 = np.dtype(np.uint8)
+_UINT16 = {False: np.dtype('<u2'), True: np.dtype('>u2')}
 
 
 class ImageFormatError(ValueError):
@@ -96,11 +101,12 @@ def image_to_array(msg: Any) -> np.ndarray:
 
     """
     encoding = msg.encoding
-    if encoding not in IMAGE_ENCODINGS:
+    layout = _LAYOUTS.get(encoding)
+    if layout is None:
         raise ImageFormatError(
             'bad_encoding', f'image encoding {encoding!r} is not supported (supported: '
             f'{", ".join(IMAGE_ENCODINGS)})')
-    channels, depth = IMAGE_ENCODINGS[encoding]
+    channels, depth = layout
     width, height, step = int(msg.width), int(msg.height), int(msg.step)
     if width == 0 or height == 0:
         raise ImageFormatError('empty_image', f'image is empty ({width}x{height})')
@@ -109,17 +115,22 @@ def image_to_array(msg: Any) -> np.ndarray:
         raise ImageFormatError(
             'bad_step', f'step {step} < width {width} * {channels * depth} bytes per pixel '
             f'= {row_bytes} ({encoding}; short by {row_bytes - step} bytes)')
-    size = len(msg.data)
+    data = msg.data
+    size = len(data)
     if size != height * step:
         raise ImageFormatError(
             'bad_data_size', f'len(data) = {size} bytes but height {height} * step {step} '
             f'= {height * step} ({"too long" if size > height * step else "too short"} by '
             f'{abs(size - height * step)} bytes)')
-    dtype = np.dtype(np.uint8) if depth == 1 else np.dtype('>u2' if msg.is_bigendian else '<u2')
-    shape = (height, width) if channels == 1 else (height, width, channels)
-    strides = (step, depth) if channels == 1 else (step, channels * depth, depth)
-    view: np.ndarray = np.ndarray(shape=shape, dtype=dtype, buffer=msg.data, strides=strides)
-    view.flags.writeable = False
+    dtype = _UINT8 if depth == 1 else _UINT16[bool(msg.is_bigendian)]
+    view: np.ndarray
+    if channels == 1:
+        view = np.ndarray((height, width), dtype, data, 0, (step, depth))
+    else:
+        view = np.ndarray((height, width, channels), dtype, data, 0,
+                          (step, channels * depth, depth))
+    if view.flags.writeable:       # a read-only buffer gives a read-only view already
+        view.flags.writeable = False
     return view
 
 

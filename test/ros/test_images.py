@@ -98,3 +98,31 @@ def test_array_to_image_rejects_what_does_not_fit_the_encoding():
         array_to_image(np.zeros((4, 4), np.uint8), 'mono12')
     with pytest.raises(ValueError, match='step 3 is shorter than a row'):
         array_to_image(np.zeros((4, 4), np.uint8), 'mono8', step=3)
+
+
+@pytest.mark.parametrize('encoding', list(IMAGE_ENCODINGS))
+@pytest.mark.parametrize('buffer', [bytes, bytearray, memoryview])
+def test_the_view_is_read_only_over_any_buffer_and_reads_every_layout(encoding, buffer):
+    # Serialized frames come as read-only memoryviews, typed messages as
+    # array.array, other writers as bytearray: the view never writes through.
+    pixels = _pixels(encoding, 4, 6)
+    channels, depth = IMAGE_ENCODINGS[encoding]
+    msg = array_to_image(pixels, encoding, step=6 * channels * depth + 5)
+
+    class Frame:
+        pass
+
+    frame = Frame()
+    for name in ('encoding', 'width', 'height', 'step', 'is_bigendian'):
+        setattr(frame, name, getattr(msg, name))
+    frame.data = buffer(bytes(msg.data)) if buffer is not memoryview \
+        else memoryview(bytes(msg.data))
+    view = image_to_array(frame)
+    np.testing.assert_array_equal(view, pixels)
+    assert view.dtype == pixels.dtype and view.shape == pixels.shape
+    assert view.strides == ((msg.step,) + pixels.strides[1:])
+    assert not view.flags.writeable
+    with pytest.raises(ValueError):
+        view[0, 0] = 1
+    if buffer is bytearray:
+        assert np.shares_memory(view, np.frombuffer(frame.data, np.uint8))
