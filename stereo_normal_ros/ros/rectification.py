@@ -79,6 +79,25 @@ def _calibration(info):
     return model, width, height, k, d, r, p
 
 
+def _fields(info):
+    """
+    Return a camera info's fields as they came, cheap to compare.
+
+    Per frame, an unchanged calibration is recognised by these alone: the
+    arrays' bytes (with their element format) rather than one Python float
+    per entry, which costs the frame's remap several per cent.
+    """
+    fields = [info.distortion_model, info.width, info.height]
+    for values in (info.k, info.d, info.r, info.p):
+        try:
+            view = memoryview(values)
+        except TypeError:               # a list or tuple
+            fields.append(tuple(values))
+        else:
+            fields.append((view.format, view.tobytes()))
+    return tuple(fields)
+
+
 def rectification_maps(info: object) -> RectificationMaps:
     """
     Build the rectification of a camera from its camera info.
@@ -135,15 +154,24 @@ class Rectifier:
         self.maps: Optional[RectificationMaps] = None
         self.builds = 0
         self._key = None
+        self._fields = None
         self._lock = threading.Lock()
 
     def update(self, info: object) -> bool:
         """Take a camera info; return whether the maps were (re)built (ValueError if bad)."""
+        fields = _fields(info)
+        with self._lock:
+            # The fields of the last valid camera info, unchanged: same calibration.
+            if fields == self._fields:
+                return False
         key = _calibration(info)
         with self._lock:
-            if key == self._key:
-                return False
-            self.maps = rectification_maps(info)
-            self._key = key
-            self.builds += 1
-        return True
+            if key != self._key:
+                self.maps = rectification_maps(info)
+                self._key = key
+                self.builds += 1
+                built = True
+            else:
+                built = False
+            self._fields = fields
+        return built

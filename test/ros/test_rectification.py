@@ -55,3 +55,58 @@ def test_a_camera_info_that_cannot_rectify_is_refused(change, match):
         setattr(info, name, value)
     with pytest.raises(ValueError, match=match):
         Rectifier().update(info)
+
+
+def test_a_repeated_camera_info_is_recognised_whatever_object_carries_it():
+    # Each frame brings its camera info: a new message with the same values
+    # is the same calibration, a change of any field is seen.
+    rectifier = Rectifier()
+    assert rectifier.update(raw_camera_info(WIDTH, HEIGHT, P))
+    maps = rectifier.maps
+    for _ in range(3):
+        assert not rectifier.update(raw_camera_info(WIDTH, HEIGHT, P))
+    assert rectifier.maps is maps and rectifier.builds == 1
+    changes = {'k': lambda info: info.k.__setitem__(0, 301.0),
+               'd': lambda info: info.d.__setitem__(1, 0.03),
+               'r': lambda info: setattr(info, 'r', list(rotation(0.2, (0, 1, 0)).ravel())),
+               'p': lambda info: info.p.__setitem__(2, 161.0),
+               'width': lambda info: setattr(info, 'width', WIDTH + 2),
+               'model': lambda info: setattr(info, 'distortion_model', 'rational_polynomial')
+               or setattr(info, 'd', [0.0] * 8)}
+    for name, change in changes.items():
+        rectifier.update(raw_camera_info(WIDTH, HEIGHT, P))     # back to the first
+        builds, maps = rectifier.builds, rectifier.maps
+        info = raw_camera_info(WIDTH, HEIGHT, P)
+        change(info)
+        assert rectifier.update(info), name
+        assert rectifier.builds == builds + 1 and rectifier.maps is not maps
+        assert not rectifier.update(info)
+    # Plain sequences (not arrays) are read the same way.
+    info = raw_camera_info(WIDTH, HEIGHT, P)
+
+    class Plain:
+        pass
+
+    plain = Plain()
+    for name in ('width', 'height', 'distortion_model'):
+        setattr(plain, name, getattr(info, name))
+    for name in ('k', 'd', 'r', 'p'):
+        setattr(plain, name, [float(x) for x in getattr(info, name)])
+    assert rectifier.update(plain) and not rectifier.update(plain)
+    assert not rectifier.update(info)          # the same values as plain
+
+
+def test_an_equivalent_camera_info_does_not_rebuild_and_a_bad_one_is_refused_after_a_good():
+    rectifier = Rectifier()
+    zeros = raw_camera_info(WIDTH, HEIGHT, P, (0.0,) * 5)
+    assert rectifier.update(zeros)
+    # No D at all means no distortion: the same calibration, other fields.
+    empty = raw_camera_info(WIDTH, HEIGHT, P, ())
+    assert not rectifier.update(empty) and not rectifier.update(empty)
+    assert rectifier.builds == 1
+    bad = raw_camera_info(WIDTH, HEIGHT, P, (0.0,) * 5)
+    bad.k = [0.0] * 9
+    for _ in range(2):
+        with pytest.raises(ValueError, match='focal'):
+            rectifier.update(bad)
+    assert not rectifier.update(zeros) and rectifier.builds == 1
