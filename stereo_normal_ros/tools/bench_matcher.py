@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 
 from stereo_normal_ros.tools.arguments import positive_float, positive_int
-from stereo_normal_ros.tools.bench_decode import decode_costs, print_decode_costs
+from stereo_normal_ros.tools.bench_decode import decode_command, decode_costs, print_decode_costs
 from stereo_normal_ros.tools.machine import machine_facts, machine_line
 
 _SIZES = {'real': None, '720p': (1280, 720)}
@@ -80,6 +80,10 @@ def register(subparsers):
                              '(default: config/fastdds_large_images.xml, as the launch files; '
                              'an empty string: none)')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
+    parser.add_argument('--only', choices=('decode',), default=None,
+                        help='run one part alone: decode = the decoding and rectification '
+                             'costs next to OpenCV alone (4 x --repeat interleaved rounds '
+                             'per row; 15-20 s at the default)')
     parser.set_defaults(func=_command)
 
 
@@ -243,6 +247,8 @@ def run(sizes=('real', '720p'), repeat=30, frames=100, with_latency=True, encodi
 
 
 def _command(args):
+    if args.only == 'decode':
+        return decode_command(args)
     from stereo_normal_ros.tools.ros_env import default_dds_profile, use_dds_profile
     # Read by Fast DDS when this process and the nodes create their participants.
     use_dds_profile(default_dds_profile() if args.fastdds_profile is None
