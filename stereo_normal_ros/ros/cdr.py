@@ -127,6 +127,28 @@ class _Formats:
     steps = sizes
 
 
+def _read_plain(buffer, read_body):
+    """
+    Read a plain little-endian CDR message whose first member is a std_msgs/Header.
+
+    Return ``read_body(reader, header)``, the reader standing 4-aligned after
+    the header; None for another encapsulation or for bytes that are not a
+    well-formed message (`read_body` may return None too, or raise
+    IndexError, struct.error or UnicodeDecodeError for that).
+    """
+    if bytes(buffer[0:2]) != _CDR_LE:
+        return None
+    formats = _Formats
+    reader = _Reader(buffer)
+    try:
+        sec, nanosec = reader.unpack(formats.stamp)
+        frame_id = reader.string(formats.uint32)
+        reader.align(4)
+        return read_body(reader, Header(Stamp(sec, nanosec), frame_id))
+    except (IndexError, struct.error, UnicodeDecodeError):
+        return None
+
+
 class CloudReader:
     """
     Reads serialized PointCloud2s; see :func:`read_cloud`.
@@ -138,7 +160,8 @@ class CloudReader:
     """
 
     def __init__(self):
-        self._last = None      # (encapsulation + layout bytes, parsed layout)
+        self._last = None          # the layout bytes of the last cloud
+        self._last_layout = None   # and what they read as
 
     def read(self, serialized: bytes) -> Any:
         """Return what :func:`read_cloud` returns for `serialized`."""
@@ -155,32 +178,26 @@ class CloudReader:
 
     def _parse(self, buffer):
         """Return the CloudView of a plain-CDR payload, or None if it is not one."""
-        encapsulation = bytes(buffer[0:2])
-        if encapsulation != _CDR_LE:
+        return _read_plain(buffer, self._read_body)
+
+    def _read_body(self, reader, header):
+        """Read the members after the header; None if they do not end the message."""
+        buffer = reader.buffer
+        layout_at = reader.position
+        last = self._last
+        if last is not None and buffer[layout_at:layout_at + len(last)] == last:
+            layout = self._last_layout
+            reader.position += len(last)
+        else:
+            layout = _read_layout(reader, _Formats)
+            self._last = bytes(buffer[layout_at:reader.position])
+            self._last_layout = layout
+        size = layout[-1]
+        start = reader.position
+        stop = start + size
+        if stop >= reader.end:
             return None
-        formats = _Formats
-        reader = _Reader(buffer)
-        try:
-            sec, nanosec = reader.unpack(formats.stamp)
-            frame_id = reader.string(formats.uint32)
-            reader.align(4)
-            layout_at = reader.position
-            last = self._last
-            if last is not None and buffer[layout_at:layout_at + len(last[0]) - 2] == \
-                    last[0][2:] and encapsulation == last[0][:2]:
-                layout = last[1]
-                reader.position += len(last[0]) - 2
-            else:
-                layout = _read_layout(reader, formats)
-                self._last = (encapsulation + bytes(buffer[layout_at:reader.position]), layout)
-            size = layout[-1]
-            start = reader.position
-            stop = start + size
-            if stop >= reader.end:
-                return None
-            is_dense = buffer[stop]
-        except (IndexError, struct.error, UnicodeDecodeError):
-            return None
+        is_dense = buffer[stop]
         # Only zero bytes (alignment a writer may add) can follow the last member.
         if reader.end - stop - 1 > 7 or stop + 1 < reader.end and any(buffer[stop + 1:]):
             return None
@@ -188,7 +205,7 @@ class CloudReader:
             return None     # a bool is 0 or 1 on the wire
         height, width, fields, is_bigendian, point_step, row_step, _ = layout
         data = memoryview(buffer)[start:stop]
-        return CloudView(Header(Stamp(sec, nanosec), frame_id), height, width, fields,
+        return CloudView(header, height, width, fields,
                          is_bigendian, point_step, row_step, data, bool(is_dense))
 
 
@@ -315,43 +332,34 @@ class ImageReader:
 
     @staticmethod
     def _parse_image(buffer):
-        if bytes(buffer[0:2]) != _CDR_LE:
-            return None
-        formats = _Formats
-        reader = _Reader(buffer)
-        try:
-            sec, nanosec = reader.unpack(formats.stamp)
-            frame_id = reader.string(formats.uint32)
-            reader.align(4)
-            height, width = reader.unpack(formats.sizes)
-            encoding = reader.string(formats.uint32)
-            is_bigendian = buffer[reader.position]
-            if is_bigendian > 1:
-                return None
-            reader.position += 1
-            reader.align(4)
-            (step,) = reader.unpack(formats.uint32)
-            start, stop = _data_end(reader, formats)
-        except (IndexError, struct.error, UnicodeDecodeError):
-            return None
-        return ImageView(Header(Stamp(sec, nanosec), frame_id), height, width, encoding,
-                         bool(is_bigendian), step, memoryview(buffer)[start:stop])
+        return _read_plain(buffer, _read_image)
 
     @staticmethod
     def _parse_compressed(buffer):
-        if bytes(buffer[0:2]) != _CDR_LE:
-            return None
-        formats = _Formats
-        reader = _Reader(buffer)
-        try:
-            sec, nanosec = reader.unpack(formats.stamp)
-            frame_id = reader.string(formats.uint32)
-            format_ = reader.string(formats.uint32)
-            start, stop = _data_end(reader, formats)
-        except (IndexError, struct.error, UnicodeDecodeError):
-            return None
-        return CompressedImageView(Header(Stamp(sec, nanosec), frame_id), format_,
-                                   memoryview(buffer)[start:stop])
+        return _read_plain(buffer, _read_compressed)
+
+
+def _read_image(reader, header):
+    """Read an Image's members after the header."""
+    formats = _Formats
+    height, width = reader.unpack(formats.sizes)
+    encoding = reader.string(formats.uint32)
+    is_bigendian = reader.buffer[reader.position]
+    if is_bigendian > 1:
+        return None
+    reader.position += 1
+    reader.align(4)
+    (step,) = reader.unpack(formats.uint32)
+    start, stop = _data_end(reader, formats)
+    return ImageView(header, height, width, encoding, bool(is_bigendian), step,
+                     memoryview(reader.buffer)[start:stop])
+
+
+def _read_compressed(reader, header):
+    """Read a CompressedImage's members after the header."""
+    format_ = reader.string(_Formats.uint32)
+    start, stop = _data_end(reader, _Formats)
+    return CompressedImageView(header, format_, memoryview(reader.buffer)[start:stop])
 
 
 def _deserialize(serialized, type_name):
