@@ -194,9 +194,18 @@ def test_colcon_installs_what_ros2_run_and_launch_need(colcon_install):
     result = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
                             text=True, check=True)
     assert result.stdout.split() == [str(prefix), str(share)]
-    # The Python package itself is installed beside it.
+    # The Python package itself is installed beside it, with what the launch files
+    # import from it.
     site = list(prefix.glob('lib/python3*/site-packages/stereo_normal_ros/core/geometry.py'))
     assert len(site) == 1
+    [site] = prefix.glob('lib/python3*/site-packages')
+    env['PYTHONPATH'] = os.pathsep.join([str(site), os.environ.get('PYTHONPATH', '')])
+    code = ('from stereo_normal_ros.ros import launch_args; print(launch_args.__file__); '
+            'print(*launch_args.LIFECYCLE_ARGUMENTS)')
+    result = subprocess.run([sys.executable, '-c', code], env=env, cwd=colcon_install,
+                            capture_output=True, text=True, check=True)
+    assert result.stdout.splitlines() == [
+        str(site / 'stereo_normal_ros' / 'ros' / 'launch_args.py'), ' '.join(LIFECYCLE_ARGUMENTS)]
 
 
 def _spinning(node, context, process, name, timeout_s=HANG_GUARD_S):
@@ -293,66 +302,102 @@ def test_the_colcon_installed_matcher_runs_on_the_shipped_parameters(colcon_inst
 
 #: The arguments both launch files take first, as a rover stack's launch does.
 LIFECYCLE_ARGUMENTS = ['params_file', 'namespace', 'use_sim_time', 'autostart', 'log_level']
+#: What declares them, and the profile, for both launch files (from the installed package).
+LAUNCH_ARGS = PACKAGE_ROOT / 'stereo_normal_ros' / 'ros' / 'launch_args.py'
 
 
-def _argument_defaults(path):
-    """Return {argument: default} of a launch file's literal-named arguments."""
+def _function_of(tree, name):
+    """Return the top-level function ``name`` of a parsed module."""
+    [function] = [node for node in tree.body
+                  if isinstance(node, ast.FunctionDef) and node.name == name]
+    return function
+
+
+def _function(path, name):
+    """Return the top-level function ``name`` of a Python file, parsed."""
+    return _function_of(ast.parse(path.read_text()), name)
+
+
+def _called(call):
+    """Return the name a call calls: ``Node``, ``launch_args.node_options``."""
+    return ast.unparse(call.func)
+
+
+def _calls(tree):
+    """Return the calls of a parsed tree in the order of the source (ast.walk is breadth first)."""
+    return sorted((node for node in ast.walk(tree) if isinstance(node, ast.Call)),
+                  key=lambda call: (call.lineno, call.col_offset))
+
+
+def _argument_defaults(tree):
+    """Return {argument: default} of the literal-named arguments a parsed tree declares."""
     defaults = {}
-    for call in ast.walk(ast.parse(path.read_text())):
-        if isinstance(call, ast.Call) and getattr(call.func, 'id', None) == \
-                'DeclareLaunchArgument' and isinstance(call.args[0], ast.Constant):
+    for call in _calls(tree):
+        if _called(call) == 'DeclareLaunchArgument' and isinstance(call.args[0], ast.Constant):
             keywords = {k.arg: k.value for k in call.keywords}
             defaults[call.args[0].value] = ast.unparse(keywords['default_value'])
     return defaults
 
 
-def test_both_launch_files_take_the_lifecycle_arguments_with_the_same_defaults():
-    single, pipeline = (_argument_defaults(p) for p in (LAUNCH_FILE, PIPELINE_LAUNCH_FILE))
-    assert list(single) == LIFECYCLE_ARGUMENTS + ['fastdds_profile']
-    assert list(pipeline)[:5] == LIFECYCLE_ARGUMENTS
-    assert {k: pipeline[k] for k in LIFECYCLE_ARGUMENTS} == {
-        k: single[k] for k in LIFECYCLE_ARGUMENTS}
-    assert single['autostart'] == "'true'" and single['use_sim_time'] == "'false'"
-    assert single['namespace'] == "''" and single['log_level'] == "'info'"
+def _shared_file(default):
+    """Return the package file that a default ``_shared('config', name)`` names."""
+    call = ast.parse(default, mode='eval').body
+    assert isinstance(call, ast.Call) and _called(call) == '_shared', default
+    return PACKAGE_ROOT.joinpath(*(ast.literal_eval(a) for a in call.args))
+
+
+def test_the_lifecycle_arguments_are_declared_once_with_their_defaults():
+    from stereo_normal_ros.ros import launch_args
+    assert list(launch_args.LIFECYCLE_ARGUMENTS) == LIFECYCLE_ARGUMENTS
+    defaults = _argument_defaults(_function(LAUNCH_ARGS, 'lifecycle_arguments'))
+    assert list(defaults) == LIFECYCLE_ARGUMENTS
+    assert _shared_file(defaults.pop('params_file')) == \
+        PACKAGE_ROOT / 'config' / 'stereo_normal.yaml'
+    assert defaults == {'namespace': "''", 'use_sim_time': "'false'", 'autostart': "'true'",
+                        'log_level': "'info'"}
+    # The files are looked up where colcon installs them: the package's share directory.
+    shared = ast.unparse(_function(LAUNCH_ARGS, '_shared'))
+    assert "get_package_share_directory('stereo_normal_ros'), *parts" in shared
+    # launch and launch_ros only when a function is called (under ros2 launch).
+    top_level = {node.names[0].name if isinstance(node, ast.Import) else node.module
+                 for node in ast.parse(LAUNCH_ARGS.read_text()).body
+                 if isinstance(node, (ast.Import, ast.ImportFrom))}
+    assert not {m for m in top_level if m.split('.')[0] in ('launch', 'launch_ros')}
+
+
+def _check_node_options():
+    """Check what the lifecycle arguments set in each node: the file, the clock, the start."""
+    function = _function(LAUNCH_ARGS, 'node_options')
+    [returned] = [n.value for n in ast.walk(function) if isinstance(n, ast.Return)]
+    options = {ast.literal_eval(k): ast.unparse(v) for k, v in zip(returned.keys, returned.values)}
+    assert options == {
+        'namespace': "LaunchConfiguration('namespace')",
+        # The parameter file, then the lifecycle's and the clock's, then the caller's.
+        'parameters': "[LaunchConfiguration('params_file'), lifecycle, *parameters]",
+        'ros_arguments': "['--log-level', LaunchConfiguration('log_level')]",
+        'output': "'screen'"}
+    [lifecycle] = [n.value for n in ast.walk(function) if isinstance(n, ast.Assign)
+                   and ast.unparse(n.targets[0]) == 'lifecycle']
+    assert [ast.literal_eval(k) for k in lifecycle.keys] == ['use_sim_time', 'autostart']
+    for key, value in zip(lifecycle.keys, lifecycle.values):
+        # Typed as the nodes declare them.
+        expected = 'ParameterValue(LaunchConfiguration(%s), value_type=bool)' % ast.unparse(key)
+        assert ast.unparse(value) == expected
 
 
 def test_launch_file_has_the_canonical_jazzy_form():
-    tree = ast.parse(LAUNCH_FILE.read_text())
-    imports = {(node.module, alias.name) for node in ast.walk(tree)
-               if isinstance(node, ast.ImportFrom) for alias in node.names}
-    assert ('launch_ros.actions', 'Node') in imports
-    assert ('launch.substitutions', 'LaunchConfiguration') in imports
-    functions = {node.name for node in tree.body if isinstance(node, ast.FunctionDef)}
-    assert 'generate_launch_description' in functions
-    calls = [node for node in ast.walk(tree) if isinstance(node, ast.Call)]
-
-    def keywords(call):
-        return {k.arg: k.value for k in call.keywords}
-
-    nodes = [c for c in calls if getattr(c.func, 'id', None) == 'Node']
+    tree, nodes, declared = _launch_nodes(LAUNCH_FILE)
     assert len(nodes) == 1
-    node = keywords(nodes[0])
+    node = nodes[0]
     assert ast.literal_eval(node['package']) == 'stereo_normal_ros'
     assert ast.literal_eval(node['executable']) == 'triangulation_node'
     assert ast.literal_eval(node['name']) == 'stereo_normal_triangulation'
-    parameters = node['parameters']
-    assert isinstance(parameters, ast.List) and len(parameters.elts) == 2
-    substitution = parameters.elts[0]
-    assert substitution.func.id == 'LaunchConfiguration'
-    assert ast.literal_eval(substitution.args[0]) == 'params_file'
-    # Then the lifecycle's and the clock's, typed as the node declares them.
-    overrides = parameters.elts[1]
-    assert [ast.literal_eval(k) for k in overrides.keys] == ['use_sim_time', 'autostart']
-    for key, value in zip(overrides.keys, overrides.values):
-        expected = 'ParameterValue(LaunchConfiguration(%s), value_type=bool)' % ast.unparse(key)
-        assert ast.unparse(value) == expected
-    assert ast.unparse(node['namespace']) == "LaunchConfiguration('namespace')"
-    assert ast.unparse(node['ros_arguments']) == \
-        "['--log-level', LaunchConfiguration('log_level')]"
-    declared = [c for c in calls if getattr(c.func, 'id', None) == 'DeclareLaunchArgument']
-    assert [ast.literal_eval(c.args[0]) for c in declared] == LIFECYCLE_ARGUMENTS + [
-        'fastdds_profile']
-    _check_fastdds_profile(tree, calls, declared)
+    # Namespace, parameters (file, use_sim_time, autostart), log level: the lifecycle
+    # arguments', and nothing more.
+    assert ast.unparse(node[None]) == 'launch_args.node_options()'
+    _check_node_options()
+    assert declared == ['launch_args.lifecycle_arguments', 'launch_args.with_fastdds_profile']
+    _check_fastdds_profile(tree)
     # The executable it names is the one setup.py installs.
     setup = (PACKAGE_ROOT / 'setup.py').read_text()
     assert "'triangulation_node = stereo_normal_ros.ros.executables:triangulation_node'" \
@@ -373,47 +418,57 @@ def test_default_config_is_a_parameter_file_for_the_node():
         assert not set(own) & set(params), node
 
 
-def _check_fastdds_profile(tree, calls, declared):
+def _check_fastdds_profile(tree):
     """Check the profile: the shipped one by default, to the launched processes; 'none': off."""
-    [argument] = [{k.arg: k.value for k in c.keywords} for c in declared
-                  if ast.unparse(c.args[0]) == "'fastdds_profile'"]
-    assert ast.unparse(argument['default_value']) == 'default_profile'
-    [profile] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
-                 and ast.unparse(n.targets[0]) == 'default_profile']
-    assert profile == "os.path.join(share, 'config', 'fastdds_large_images.xml')"
+    function = _function(LAUNCH_ARGS, 'with_fastdds_profile')
+    calls = _calls(function)
+    assert _shared_file(_argument_defaults(function)['fastdds_profile']) == \
+        PACKAGE_ROOT / 'config' / 'fastdds_large_images.xml'
     assert (PACKAGE_ROOT / 'config' / 'fastdds_large_images.xml').is_file()
-    [condition] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
+    [condition] = [ast.unparse(n.value) for n in ast.walk(function) if isinstance(n, ast.Assign)
                    and ast.unparse(n.targets[0]) == 'with_profile']
     assert condition == ("IfCondition(AndSubstitution(NotEqualsSubstitution(fastdds_profile, ''), "
                          "NotEqualsSubstitution(fastdds_profile, 'none')))")
-    [environment] = [c for c in calls if getattr(c.func, 'id', None) == 'SetEnvironmentVariable']
+    [environment] = [c for c in calls if _called(c) == 'SetEnvironmentVariable']
     assert [ast.unparse(a) for a in environment.args] == [
         "'FASTRTPS_DEFAULT_PROFILES_FILE'", 'fastdds_profile']
     assert ast.unparse({k.arg: k.value for k in environment.keywords}['condition']) == \
         'with_profile'
-    # In a scoped group with the nodes: it reaches their processes only.
-    [group] = [c for c in calls if getattr(c.func, 'id', None) == 'GroupAction']
+    # In a scoped group with the actions given: it reaches their processes only.
+    [group] = [c for c in calls if _called(c) == 'GroupAction']
     keywords = {k.arg: k.value for k in group.keywords}
     assert ast.literal_eval(keywords['scoped']) is True
-    inside = [getattr(a.func, 'id', None) for a in keywords['actions'].elts]
-    assert inside[0] == 'SetEnvironmentVariable' and set(inside[1:]) == {'Node'}
+    assert [ast.unparse(a) for a in keywords['actions'].elts] == [
+        ast.unparse(environment), '*actions']
+    # The launch file's nodes are those actions, each of them.
+    [returned] = [n.value for n in ast.walk(_function_of(tree, 'generate_launch_description'))
+                  if isinstance(n, ast.Return)]
+    assert _called(returned) == 'LaunchDescription'
+    [everything] = returned.args
+    assert isinstance(everything, ast.BinOp) and isinstance(everything.op, ast.Add)
+    profiled = everything.right
+    assert _called(profiled) == 'launch_args.with_fastdds_profile'
+    [actions] = profiled.args
+    assert actions.elts and {_called(a) for a in actions.elts} == {'Node'}
+    assert len(actions.elts) == len([c for c in _calls(tree) if _called(c) == 'Node'])
 
 
 def _launch_nodes(path):
+    """Return a launch file's tree, its nodes' keywords (** ones under None), what it declares."""
     tree = ast.parse(path.read_text())
     imports = {(node.module, alias.name) for node in ast.walk(tree)
                if isinstance(node, ast.ImportFrom) for alias in node.names}
+    assert ('launch', 'LaunchDescription') in imports
     assert ('launch_ros.actions', 'Node') in imports
-    assert ('launch.substitutions', 'LaunchConfiguration') in imports
-    assert 'generate_launch_description' in {node.name for node in tree.body
-                                             if isinstance(node, ast.FunctionDef)}
-    # In the order of the source (ast.walk goes breadth first).
-    calls = sorted((node for node in ast.walk(tree) if isinstance(node, ast.Call)),
-                   key=lambda call: (call.lineno, call.col_offset))
-    nodes = [{k.arg: k.value for k in c.keywords} for c in calls
-             if getattr(c.func, 'id', None) == 'Node']
-    declared = [ast.unparse(c.args[0]) for c in calls
-                if getattr(c.func, 'id', None) == 'DeclareLaunchArgument']
+    # The shared arguments from the installed package, beside the nodes' modules.
+    assert ('stereo_normal_ros.ros', 'launch_args') in imports
+    _function_of(tree, 'generate_launch_description')
+    calls = _calls(tree)
+    nodes = [{k.arg: k.value for k in c.keywords} for c in calls if _called(c) == 'Node']
+    declared = [ast.unparse(c.args[0]) if _called(c) == 'DeclareLaunchArgument' else _called(c)
+                for c in calls if _called(c) in (
+                    'DeclareLaunchArgument', 'launch_args.lifecycle_arguments',
+                    'launch_args.with_fastdds_profile')]
     return tree, nodes, declared
 
 
@@ -425,42 +480,32 @@ def test_pipeline_launch_file_starts_both_nodes_from_one_parameter_file():
         ('triangulation_node', 'stereo_normal_triangulation'),
         # One process, both nodes: a name would rename both.
         ('stereo_pipeline_node', None)]
-    params = [name for name in ast.walk(tree) if isinstance(name, ast.Assign)
-              and ast.unparse(name.value) == "LaunchConfiguration('params_file')"]
-    assert len(params) == 1
-    matcher_params, triangulation_params, pipeline_params = (
-        ast.unparse(n['parameters']) for n in nodes)
-    assert matcher_params == pipeline_params == '[params_file, lifecycle, streams]'
-    assert triangulation_params == '[params_file, lifecycle]'
-    for node in nodes:
-        assert ast.unparse(node['namespace']) == 'namespace'
-        assert ast.unparse(node['ros_arguments']) == 'ros_arguments'
-    [lifecycle] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
-                   and ast.unparse(n.targets[0]) == 'lifecycle']
-    assert "'autostart': ParameterValue(LaunchConfiguration('autostart'), value_type=bool)" in \
-        lifecycle
-    assert ("'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'), "
-            'value_type=bool)') in lifecycle
+    # Each: the lifecycle arguments' namespace, parameters (one file, use_sim_time,
+    # autostart) and log level; the matcher's the streams' parameters too.
+    matcher_options, triangulation_options, pipeline_options = (
+        ast.unparse(n[None]) for n in nodes)
+    assert matcher_options == pipeline_options == 'launch_args.node_options(streams)'
+    assert triangulation_options == 'launch_args.node_options()'
+    _check_node_options()
     # Arguments: the lifecycle's, the matcher's streams, image (rectified, raw) and
     # camera-info topics per camera, one process or two, the Fast DDS profile.
-    assert declared == [f"'{name}'" for name in LIFECYCLE_ARGUMENTS] + [
+    assert declared == ['launch_args.lifecycle_arguments'] + [
         "'image_transport'", "'rectify'", "'sync_tolerance_s'", "f'{camera}_image'",
         "f'{camera}_image_raw'", "f'{camera}_camera_info'", "'single_process'",
-        "'fastdds_profile'"]
+        'launch_args.with_fastdds_profile']
     [streams] = [ast.unparse(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
                  and ast.unparse(n.targets[0]) == 'streams']
     for name in ('image_transport', 'rectify', 'sync_tolerance_s'):
         assert f"'{name}': " in streams and f"LaunchConfiguration('{name}')" in streams
-    calls = [node for node in ast.walk(tree) if isinstance(node, ast.Call)]
+    calls = _calls(tree)
     [single] = [{k.arg: k.value for k in c.keywords} for c in calls
-                if getattr(c.func, 'id', None) == 'DeclareLaunchArgument'
+                if _called(c) == 'DeclareLaunchArgument'
                 and ast.unparse(c.args[0]) == "'single_process'"]
     assert ast.literal_eval(single['default_value']) == 'false'
     assert [ast.unparse(n['condition']) for n in nodes] == [
         'UnlessCondition(single_process)', 'UnlessCondition(single_process)',
         'IfCondition(single_process)']
-    _check_fastdds_profile(
-        tree, calls, [c for c in calls if getattr(c.func, 'id', None) == 'DeclareLaunchArgument'])
+    _check_fastdds_profile(tree)
     cameras = [ast.literal_eval(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
                and ast.unparse(n.targets[0]) == 'cameras']
     assert cameras == [('left', 'right', 'top')]
