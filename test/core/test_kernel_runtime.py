@@ -70,3 +70,23 @@ def test_backends_and_the_numba_requirement():
     if runtime.numba is not None:
         runtime.require_numba()
         assert runtime.default_backend() == 'numba'
+
+
+def _plus_one(x):
+    return x + 1
+
+
+def test_a_warm_up_calls_the_kernels_and_tells_whether_anything_compiled():
+    calls = []
+    if runtime.numba is None:
+        report = runtime.warm_up_kernels(lambda: calls.append(1), ())
+        assert report['backend'] == 'numpy' and calls == []
+        assert report['reason'] == runtime.NUMBA_UNAVAILABLE
+        return
+    # Not cached on disk: every first call of a type compiles.
+    kernel = runtime.numba.njit(cache=False)(_plus_one)
+    report = runtime.warm_up_kernels(lambda: calls.append(kernel(1)), (kernel,))
+    assert calls == [2]
+    assert report['backend'] == 'numba' and report['version'] == runtime.numba.__version__
+    assert report['loaded_from_cache'] is False and report['seconds'] > 0.0
+    assert report['cache_error'] == runtime.cache_error()

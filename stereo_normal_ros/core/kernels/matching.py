@@ -15,13 +15,12 @@ best and second-best choices the same comparisons in the same order; the
 bucketing sorts with a stable sort in both.
 """
 
-import time
 from typing import Any, Dict
 
 import numpy as np
 
 from stereo_normal_ros.core.kernels.runtime import (
-    backend_or_default, jit, numba, numpy_report, read_only, warm_up_report)
+    backend_or_default, jit, numba, read_only, warm_up_kernels)
 
 __all__ = ['correlation_scores', 'pair_hamming_distances', 'row_search', 'strongest_per_cell',
            'warm_up']
@@ -474,9 +473,12 @@ def warm_up() -> Dict[str, Any]:
         ``cache_error`` (why nothing is cached, or None).
 
     """
-    start = time.perf_counter()
-    if numba is None:
-        return numpy_report()
+    return warm_up_kernels(_warm_up_calls, (_hamming_compiled, _scores_compiled,
+                                            _row_search_compiled, _strongest_compiled))
+
+
+def _warm_up_calls() -> None:
+    """Call each numba kernel on small inputs of every type the matcher passes."""
     words = np.zeros((2, 4), dtype=np.uint64)
     index = np.zeros(2, dtype=np.int64)
     pair_hamming_distances(words, words, index, index, backend='numba')
@@ -488,5 +490,3 @@ def warm_up() -> Dict[str, Any]:
         correlation_scores(image, image, row, column, column, 2, 2, backend='numba')
         row_search(image, image, row, column, column - 4, column + 4, 2, 1, backend='numba')
     strongest_per_cell(np.zeros(2, dtype=np.int64), np.zeros(2), 1, 1, 2, backend='numba')
-    return warm_up_report(start, (_hamming_compiled, _scores_compiled, _row_search_compiled,
-                                  _strongest_compiled))

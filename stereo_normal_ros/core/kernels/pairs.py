@@ -43,7 +43,6 @@ every start. :func:`warm_up` compiles or loads them ahead of the first pair.
 
 from dataclasses import dataclass
 import math
-import time
 import typing
 from typing import Any, Dict, Optional, Sequence, Tuple
 
@@ -53,8 +52,8 @@ from numpy.typing import ArrayLike
 from stereo_normal_ros.core.geometry import (
     adjacent_columns, NormalStereoRig, pair_principal_points)
 from stereo_normal_ros.core.kernels.runtime import (
-    backend_or_default, describe, float32_limit, jit, numba, numpy_report, read_only,
-    require_numba, run_in_two_threads, ThreadScratch, warm_up_report)
+    backend_or_default, describe, float32_limit, jit, numba, read_only, require_numba,
+    run_in_two_threads, ThreadScratch, warm_up_kernels)
 
 
 __all__ = [
@@ -650,9 +649,11 @@ def warm_up() -> Dict[str, Any]:
         ``cache_error`` (why nothing is cached, or None).
 
     """
-    start = time.perf_counter()
-    if numba is None:
-        return numpy_report()
+    return warm_up_kernels(_warm_up_calls, (_records_serial,))
+
+
+def _warm_up_calls() -> None:
+    """Call the numba kernel with each input dtype, thread count and output."""
     rig = NormalStereoRig.from_geometry([0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 1.0],
                                         [1.0, 0.0, 0.0], 500.0)
     kernel = SignedPairKernel.from_rig(rig)
@@ -664,4 +665,3 @@ def warm_up() -> Dict[str, Any]:
             triangulate_records(kernel, pairs, out, threads=threads, backend='numba')
             triangulate_records(kernel, pairs, out, valid_out=valid, threads=threads,
                                 backend='numba')
-    return warm_up_report(start, (_records_serial,))

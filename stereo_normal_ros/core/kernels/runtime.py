@@ -9,8 +9,8 @@ reference that computes the same bytes; where numba cannot be imported,
 :data:`NUMBA_UNAVAILABLE` says why and they run that reference. Both take
 their backend, their compilation options (no fast-math flag, cached on
 disk), their per-thread scratch buffers, the read-only input view that keeps
-numba to one compilation, and their warm-up report from here; the pair
-kernel also its two threads (:func:`run_in_two_threads`).
+numba to one compilation, and their warm-up (:func:`warm_up_kernels`) from
+here; the pair kernel also its two threads (:func:`run_in_two_threads`).
 """
 
 import itertools
@@ -32,7 +32,8 @@ else:
 
 __all__ = ['BACKENDS', 'NUMBA_UNAVAILABLE', 'ThreadScratch', 'backend_or_default', 'cache_error',
            'default_backend', 'describe', 'float32_limit', 'jit', 'numba', 'numpy_report',
-           'read_only', 'require_numba', 'run_in_two_threads', 'serve_numpy', 'warm_up_report']
+           'read_only', 'require_numba', 'run_in_two_threads', 'serve_numpy', 'warm_up_kernels',
+           'warm_up_report']
 
 #: Implementations of a kernel: both compute the same bytes.
 BACKENDS = ('numba', 'numpy')
@@ -213,6 +214,34 @@ def warm_up_report(start: float, compiled: Iterable[Any]) -> Dict[str, Any]:
     return {'backend': 'numba', 'version': numba.__version__,
             'seconds': time.perf_counter() - start, 'loaded_from_cache': misses == 0,
             'cache_error': cache_error()}
+
+
+def warm_up_kernels(calls: Callable[[], object], compiled: Iterable[Any]) -> Dict[str, Any]:
+    """
+    Compile, or load from numba's cache, a module's kernels by calling them once.
+
+    Parameters
+    ----------
+    calls : callable
+        Calls the kernels (``backend='numba'``) on small inputs of every type
+        they are compiled for; not called where numba is not available.
+    compiled : iterable of numba dispatchers
+        The kernels that ``calls`` compiles (see :func:`warm_up_report`).
+
+    Returns
+    -------
+    dict
+        ``backend``, ``seconds`` taken, and for numba ``version``,
+        ``loaded_from_cache`` (True when nothing had to be compiled) and
+        ``cache_error`` (why nothing is cached, or None); without numba
+        ``reason`` (:func:`numpy_report`).
+
+    """
+    start = time.perf_counter()
+    if numba is None:
+        return numpy_report()
+    calls()
+    return warm_up_report(start, compiled)
 
 
 class _ChunkPool:

@@ -53,7 +53,6 @@ the first track.
 
 from dataclasses import dataclass
 import math
-import time
 import typing
 from typing import Any, Dict, Iterable, Optional, Tuple
 
@@ -61,8 +60,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from stereo_normal_ros.core.kernels.runtime import (
-    backend_or_default, describe, float32_limit, jit, numba, numpy_report, read_only,
-    require_numba, ThreadScratch, warm_up_report)
+    backend_or_default, describe, float32_limit, jit, numba, read_only, require_numba,
+    ThreadScratch, warm_up_kernels)
 from stereo_normal_ros.core.nview import NormalRig, rig_principal_points
 
 
@@ -735,9 +734,11 @@ def warm_up(camera_counts: Iterable[int] = (3,),
         ``cache_error`` (why nothing is cached, or None).
 
     """
-    start = time.perf_counter()
-    if numba is None:
-        return numpy_report()
+    return warm_up_kernels(lambda: _warm_up_calls(camera_counts, dtypes), (_records_compiled,))
+
+
+def _warm_up_calls(camera_counts: Iterable[int], dtypes: Iterable[Any]) -> None:
+    """Call the numba kernel for each rig size and input dtype, with and without ``outside``."""
     for n in camera_counts:
         centres = [[0.1 * k, 0.01 * k * k, 0.0] for k in range(int(n))]
         rig = NormalRig.from_geometry(centres, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], 500.0)
@@ -748,4 +749,3 @@ def warm_up(camera_counts: Iterable[int] = (3,),
             triangulate_track_records(kernel, tracks, out, backend='numba')
             triangulate_track_records(kernel, tracks, out, outside=np.zeros(2, dtype=bool),
                                       backend='numba')
-    return warm_up_report(start, (_records_compiled,))
