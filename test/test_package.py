@@ -168,15 +168,10 @@ def test_colcon_installs_what_ros2_run_and_launch_need(colcon_install):
         'stereo_normal_ros'
     assert marker.is_file()
     # `ros2 run stereo_normal_ros triangulation_node` runs <prefix>/lib/<package>/<exe>.
-    executable = prefix / 'lib' / 'stereo_normal_ros' / 'triangulation_node'
-    assert executable.is_file() and os.access(executable, os.X_OK)
-    assert "'console_scripts', 'triangulation_node'" in executable.read_text()
-    matcher = prefix / 'lib' / 'stereo_normal_ros' / 'stereo_matcher_node'
-    assert matcher.is_file() and os.access(matcher, os.X_OK)
-    assert "'console_scripts', 'stereo_matcher_node'" in matcher.read_text()
-    pipeline = prefix / 'lib' / 'stereo_normal_ros' / 'stereo_pipeline_node'
-    assert pipeline.is_file() and os.access(pipeline, os.X_OK)
-    assert "'console_scripts', 'stereo_pipeline_node'" in pipeline.read_text()
+    for name in ('triangulation_node', 'stereo_matcher_node', 'stereo_pipeline_node'):
+        executable = prefix / 'lib' / 'stereo_normal_ros' / name
+        assert executable.is_file() and os.access(executable, os.X_OK), name
+        assert f"'console_scripts', '{name}'" in executable.read_text()
     assert (share / 'launch' / 'stereo_pipeline.launch.py').read_bytes() == \
         PIPELINE_LAUNCH_FILE.read_bytes()
     # `ros2 launch stereo_normal_ros stereo_normal.launch.py` looks in share/<pkg>/launch.
@@ -196,14 +191,12 @@ def test_colcon_installs_what_ros2_run_and_launch_need(colcon_install):
     assert result.stdout.split() == [str(prefix), str(share)]
     # The Python package itself is installed beside it, with what the launch files
     # import from it.
-    site = list(prefix.glob('lib/python3*/site-packages/stereo_normal_ros/core/geometry.py'))
-    assert len(site) == 1
     [site] = prefix.glob('lib/python3*/site-packages')
-    env['PYTHONPATH'] = os.pathsep.join([str(site), os.environ.get('PYTHONPATH', '')])
+    assert (site / 'stereo_normal_ros' / 'core' / 'geometry.py').is_file()
     code = ('from stereo_normal_ros.ros import launch_args; print(launch_args.__file__); '
             'print(*launch_args.LIFECYCLE_ARGUMENTS)')
-    result = subprocess.run([sys.executable, '-c', code], env=env, cwd=colcon_install,
-                            capture_output=True, text=True, check=True)
+    result = subprocess.run([sys.executable, '-c', code], env=_installed_environment(prefix),
+                            cwd=colcon_install, capture_output=True, text=True, check=True)
     assert result.stdout.splitlines() == [
         str(site / 'stereo_normal_ros' / 'ros' / 'launch_args.py'), ' '.join(LIFECYCLE_ARGUMENTS)]
 
@@ -228,28 +221,49 @@ def _spinning(node, context, process, name, timeout_s=HANG_GUARD_S):
     return name in statuses
 
 
-def test_the_colcon_installed_executable_runs_the_node(colcon_install):
+def _installed_environment(prefix):
+    """Return the environment that ``source install/setup.bash`` gives this package."""
+    [site] = prefix.glob('lib/python3*/site-packages')
+    return dict(os.environ, AMENT_PREFIX_PATH=str(prefix),
+                PYTHONPATH=os.pathsep.join([str(site), os.environ.get('PYTHONPATH', '')]))
+
+
+def _run_installed(colcon_install, executable, check):
+    """
+    Run an installed executable on the shipped parameter file; return its exit code and output.
+
+    ``check(node, context, process)`` runs with a probe node of its own in
+    ``context``; then the executable gets SIGINT.
+    """
     import rclpy
 
     prefix = colcon_install / 'stereo_normal_ros'
-    executable = prefix / 'lib' / 'stereo_normal_ros' / 'triangulation_node'
     params = prefix / 'share' / 'stereo_normal_ros' / 'config' / 'stereo_normal.yaml'
-    [site] = prefix.glob('lib/python3*/site-packages')
-    # What `source install/setup.bash` would add for this package.
-    env = dict(os.environ, AMENT_PREFIX_PATH=str(prefix),
-               PYTHONPATH=os.pathsep.join([str(site), os.environ.get('PYTHONPATH', '')]))
-    process = subprocess.Popen([str(executable), '--ros-args', '--params-file', str(params)],
-                               env=env, cwd=colcon_install, stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True)
+    process = subprocess.Popen(
+        [str(prefix / 'lib' / 'stereo_normal_ros' / executable), '--ros-args', '--params-file',
+         str(params)], env=_installed_environment(prefix), cwd=colcon_install,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     output = OutputLines(process)
     context = rclpy.Context()
     rclpy.init(context=context)
-    node = rclpy.create_node('graph_probe', context=context)
+    node = rclpy.create_node(f'{executable}_probe', context=context)
     try:
+        check(node, context, process)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        process.send_signal(signal.SIGINT)
+        output = output.finish()
+    return process.returncode, output
+
+
+def test_the_colcon_installed_executable_runs_the_node(colcon_install):
+    service = '/stereo_normal_triangulation/correct_principal_points'
+
+    def check(node, context, process):
         # Ready once it spins (its kernels compile in the background meanwhile):
         # a signal while it is still being built would end it without its lines.
         assert _spinning(node, context, process, 'stereo_normal_triangulation')
-        service = '/stereo_normal_triangulation/correct_principal_points'
 
         def served():
             from rclpy.impl.implementation_singleton import rclpy_implementation
@@ -259,43 +273,20 @@ def test_the_colcon_installed_executable_runs_the_node(colcon_install):
             except rclpy_implementation.NodeNameNonExistentError:
                 return False    # its /diagnostics came before the graph knew the node
         wait_until(served, f'the service {service}', process=process)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-        process.send_signal(signal.SIGINT)
-        output = output.finish()
-    assert process.returncode == 0, output
+    returncode, output = _run_installed(colcon_install, 'triangulation_node', check)
+    assert returncode == 0, output
     # A clean shutdown on SIGINT, with the counters logged.
     assert 'shutting down; counts' in output
 
 
 def test_the_colcon_installed_matcher_runs_on_the_shipped_parameters(colcon_install):
-    import rclpy
-
-    prefix = colcon_install / 'stereo_normal_ros'
-    executable = prefix / 'lib' / 'stereo_normal_ros' / 'stereo_matcher_node'
-    params = prefix / 'share' / 'stereo_normal_ros' / 'config' / 'stereo_normal.yaml'
-    [site] = prefix.glob('lib/python3*/site-packages')
-    env = dict(os.environ, AMENT_PREFIX_PATH=str(prefix),
-               PYTHONPATH=os.pathsep.join([str(site), os.environ.get('PYTHONPATH', '')]))
-    process = subprocess.Popen([str(executable), '--ros-args', '--params-file', str(params)],
-                               env=env, cwd=colcon_install, stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True)
-    output = OutputLines(process)
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node('matcher_graph_probe', context=context)
-    try:
+    def check(node, context, process):
         assert _spinning(node, context, process, 'stereo_keypoint_matcher')
         topics = dict(node.get_topic_names_and_types())
         assert topics.get('/left/image_rect') == ['sensor_msgs/msg/Image']
         assert topics.get('/keypoint_tracks') == ['sensor_msgs/msg/PointCloud2']
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-        process.send_signal(signal.SIGINT)
-        output = output.finish()
-    assert process.returncode == 0, output
+    returncode, output = _run_installed(colcon_install, 'stereo_matcher_node', check)
+    assert returncode == 0, output
     assert 'matching left/right (orb, 2000 features)' in output
     assert 'shutting down; counts' in output
 
