@@ -468,9 +468,8 @@ def warm_up() -> Dict[str, Any]:
     Returns
     -------
     dict
-        ``backend``, ``seconds`` taken, and for numba ``version``,
-        ``loaded_from_cache`` (True when nothing had to be compiled) and
-        ``cache_error`` (why nothing is cached, or None).
+        The report of :func:`~stereo_normal_ros.core.kernels.runtime.warm_up_kernels`
+        (``backend``, ``seconds``, whether anything was compiled).
 
     """
     return warm_up_kernels(_warm_up_calls, (_hamming_compiled, _scores_compiled,

@@ -729,9 +729,8 @@ def warm_up(camera_counts: Iterable[int] = (3,),
     Returns
     -------
     dict
-        ``backend``, ``seconds`` taken, and for numba ``version``,
-        ``loaded_from_cache`` (True when nothing had to be compiled) and
-        ``cache_error`` (why nothing is cached, or None).
+        The report of :func:`~stereo_normal_ros.core.kernels.runtime.warm_up_kernels`
+        (``backend``, ``seconds``, whether anything was compiled).
 
     """
     return warm_up_kernels(lambda: _warm_up_calls(camera_counts, dtypes), (_records_compiled,))
