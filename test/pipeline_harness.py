@@ -101,15 +101,8 @@ class Pipeline(SpunNodes):
 
     def send_camera_info(self, infos, ready, timeout=HANG_GUARD_S):
         """Publish camera info until ``ready()`` (or ``timeout``); return ``ready()``."""
-        for name in infos:
-            self.wait_for_subscribers(self.info_pubs[name])
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for name, info in infos.items():
-                self.info_pubs[name].publish(info)
-            if self.wait_for(ready, 0.1):
-                return True
-        return ready()
+        return self.publish_until(
+            [(self.info_pubs[name], info) for name, info in infos.items()], ready, timeout)
 
     def count(self, topic):
         """Return how many messages arrived on ``topic``."""

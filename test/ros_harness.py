@@ -106,6 +106,23 @@ class SpunNodes:
         assert self.wait_for(lambda: publisher.get_subscription_count() > 0, timeout), \
             f'timed out after {timeout:g} s waiting for a subscriber of {publisher.topic_name}'
 
+    def publish_until(self, messages, ready, timeout=HANG_GUARD_S):
+        """
+        Publish ``(publisher, message)`` pairs until ``ready()`` or timeout; return ``ready()``.
+
+        Each publisher first waits for a subscriber; then all publish again
+        every 0.1 s, for a subscriber that missed a message.
+        """
+        for publisher, _ in messages:
+            self.wait_for_subscribers(publisher)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for publisher, message in messages:
+                publisher.publish(message)
+            if self.wait_for(ready, 0.1):
+                return True
+        return ready()
+
     def close(self):
         """Stop spinning and shut everything down."""
         self.executor.shutdown()
@@ -141,19 +158,12 @@ class Harness(SpunNodes):
             self._lock.notify_all()
 
     def send_camera_info(self, infos=None, timeout=HANG_GUARD_S):
-        """Publish camera info until the node has a rig (or ``timeout``)."""
+        """Publish camera info until the node has a rig (or ``timeout``); return whether it has."""
         infos = infos or {'left': camera_info(), 'right': camera_info(0.12),
                           'top': camera_info()}
-        for name in infos:
-            self.wait_for_subscribers(self.info_pubs[name])
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for name, info in infos.items():
-                self.info_pubs[name].publish(info)
-            if self.wait_for(lambda: all(
-                    self.node.pairs.models.get(n) is not None for n in infos), 0.1):
-                return True
-        return False
+        return self.publish_until(
+            [(self.info_pubs[name], info) for name, info in infos.items()],
+            lambda: all(self.node.pairs.models.get(n) is not None for n in infos), timeout)
 
     def send_pairs(self, msg, expect=1, timeout=HANG_GUARD_S):
         """
