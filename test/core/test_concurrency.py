@@ -4,31 +4,11 @@
 
 import itertools
 
+from correction_rigs import paper_rows, rig_anchors, SIZE, SPREAD
 import numpy as np
 import pytest
 from stereo_normal_ros.core.concurrency import concurrency_system, MODELS
 from stereo_normal_ros.core.correction_sim import simulate_rig
-
-SPREAD = {'plate': 800.0, 'digital': 1.0}
-SIZE = {'plate': 0.05, 'digital': 2.0}
-
-
-def _anchors(rig):
-    return rig.principal_points if rig.model == 'plate' else rig.anchors
-
-
-def _paper_rows(rig, corrections):
-    """Rows of DESIGN.md section 2, written out per camera (M, n, 3)."""
-    obs = rig.observations
-    x, y = obs[..., 0], obs[..., 1]
-    alpha, beta = corrections[:, 0], corrections[:, 1]
-    if rig.model == 'plate':
-        x0, y0 = rig.principal_points[:, 0], rig.principal_points[:, 1]
-        third = x0 * y - y0 * x + alpha * (y0 + y) - beta * (x0 + x)
-    else:
-        ax, ay = rig.anchors[:, 0], rig.anchors[:, 1]
-        third = ax * (y - beta) - ay * (x - alpha)
-    return np.stack([y - beta, x - alpha, third], axis=-1)
 
 
 @pytest.mark.parametrize('model', MODELS)
@@ -36,8 +16,8 @@ def test_determinant_is_the_exact_3x3_determinant(model):
     rig = simulate_rig(4, 6, model=model, seed=11)
     rng = np.random.default_rng(1)
     corrections = rng.uniform(-1, 1, (4, 2)) * SIZE[model]
-    system = concurrency_system(rig.observations, _anchors(rig), corrections, model=model)
-    rows = _paper_rows(rig, corrections)
+    system = concurrency_system(rig.observations, rig_anchors(rig), corrections, model=model)
+    rows = paper_rows(rig, corrections)
     expected = [np.linalg.det(rows[m, list(system.triples[t])])
                 for m, t in zip(system.mark_index, system.triple_index)]
     assert system.residuals.shape == (6 * 4,)
@@ -50,15 +30,15 @@ def test_jacobian_matches_central_finite_differences(model):
     rig = simulate_rig(5, 8, model=model, seed=3, depth_spread=SPREAD[model], visibility=0.8)
     rng = np.random.default_rng(2)
     corrections = rng.uniform(-1, 1, (5, 2)) * SIZE[model]
-    system = concurrency_system(rig.observations, _anchors(rig), corrections, model=model)
+    system = concurrency_system(rig.observations, rig_anchors(rig), corrections, model=model)
     step = 1e-4 * SIZE[model]
     numeric = np.empty_like(system.jacobian)
     for k in range(10):
         delta = np.zeros(10)
         delta[k] = step
-        plus = concurrency_system(rig.observations, _anchors(rig),
+        plus = concurrency_system(rig.observations, rig_anchors(rig),
                                   corrections + delta.reshape(5, 2), model=model)
-        minus = concurrency_system(rig.observations, _anchors(rig),
+        minus = concurrency_system(rig.observations, rig_anchors(rig),
                                    corrections - delta.reshape(5, 2), model=model)
         numeric[:, k] = (plus.residuals - minus.residuals) / (2 * step)
     assert system.jacobian.shape == (system.residuals.size, 10)

@@ -4,6 +4,7 @@
 
 import json
 
+from correction_rigs import paper_rows, SIZE, SPREAD
 import numpy as np
 import pytest
 from stereo_normal_ros.core.concurrency import concurrency_system
@@ -13,22 +14,6 @@ from stereo_normal_ros.core.correction_sim import (
 from stereo_normal_ros.core.gauge import gauge_basis
 
 MODELS = ('plate', 'digital')
-SPREAD = {'plate': 800.0, 'digital': 1.0}
-SIZE = {'plate': 0.05, 'digital': 2.0}
-
-
-def _paper_rows(rig, corrections):
-    """Rows of DESIGN.md section 2, written out per camera (M, n, 3)."""
-    obs = rig.observations
-    x, y = obs[..., 0], obs[..., 1]
-    alpha, beta = corrections[:, 0], corrections[:, 1]
-    if rig.model == 'plate':
-        x0, y0 = rig.principal_points[:, 0], rig.principal_points[:, 1]
-        third = x0 * y - y0 * x + alpha * (y0 + y) - beta * (x0 + x)
-    else:
-        ax, ay = rig.anchors[:, 0], rig.anchors[:, 1]
-        third = ax * (y - beta) - ay * (x - alpha)
-    return np.stack([y - beta, x - alpha, third], axis=-1)
 
 
 def _paper_coefficients(rig, triple):
@@ -39,7 +24,7 @@ def _paper_coefficients(rig, triple):
     ``d row / d alpha = [0, -1, Y0 + y]``, ``d row / d beta = [-1, 0, -(X0 + x)]``,
     so each coefficient is the determinant with that row replaced.
     """
-    rows = _paper_rows(rig, np.zeros_like(rig.true_corrections))
+    rows = paper_rows(rig, np.zeros_like(rig.true_corrections))
     x0, y0 = rig.principal_points[:, 0], rig.principal_points[:, 1]
     coefficients, constants = [], []
     for m in range(rig.observations.shape[0]):

@@ -4,6 +4,7 @@
 
 import math
 
+from correction_rigs import rig_anchors, SIZE, SPREAD
 import numpy as np
 import pytest
 from stereo_normal_ros.core.concurrency import concurrency_system, MODELS
@@ -11,22 +12,15 @@ from stereo_normal_ros.core.correction_sim import simulate_rig
 from stereo_normal_ros.core.gauge import (
     gauge_basis, GAUGE_NAMES, pair_reference_map, pair_referenced_corrections, remove_gauge)
 
-SPREAD = {'plate': 800.0, 'digital': 1.0}
-SIZE = {'plate': 0.05, 'digital': 2.0}
-
-
-def _anchors(rig):
-    return rig.principal_points if rig.model == 'plate' else rig.anchors
-
 
 @pytest.mark.parametrize('model', MODELS)
 @pytest.mark.parametrize('n', [3, 4, 6])
 def test_gauge_is_exactly_the_null_space_at_the_truth(model, n):
     rig = simulate_rig(n, 15, model=model, noise=0.0, seed=n, depth_spread=SPREAD[model])
-    system = concurrency_system(rig.observations, _anchors(rig), rig.true_corrections,
+    system = concurrency_system(rig.observations, rig_anchors(rig), rig.true_corrections,
                                 model=model)
     assert np.abs(system.residuals).max() < 1e-9 * np.abs(
-        concurrency_system(rig.observations, _anchors(rig), model=model).residuals).max()
+        concurrency_system(rig.observations, rig_anchors(rig), model=model).residuals).max()
     _, s, vt = np.linalg.svd(system.jacobian)
     assert np.all(s[-3:] < 1e-12 * s[0])            # three null directions ...
     assert s[-4] > 1e-2 * s[0]                       # ... and no more
@@ -40,7 +34,7 @@ def test_gauge_is_exactly_the_null_space_at_the_truth(model, n):
 @pytest.mark.parametrize('model', MODELS)
 def test_finite_moves_along_the_gauge_keep_the_lines_concurrent(model):
     rig = simulate_rig(4, 10, model=model, noise=0.0, seed=5)
-    anchors = _anchors(rig)
+    anchors = rig_anchors(rig)
     layout = anchors + rig.true_corrections if model == 'plate' else anchors
     shift = np.array([0.3, -0.2]) * SIZE[model]
     scaling = 1e-3 * (layout - layout.mean(axis=0))
