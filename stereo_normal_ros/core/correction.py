@@ -6,27 +6,19 @@ Principal-point correction of a rig of three or more cameras.
 The method of Kozubsky & Ngo (JINR preprint 13-4201, 1968), see DESIGN.md
 section 2, generalised to ``n >= 3`` cameras and made well-posed.
 
-All camera axes are parallel and orthogonal to a common plane. Projected onto
-that plane, camera ``j`` sees a mark along a straight line through the line's
-*anchor* with direction ``offset_j - correction_j``. The lines of all cameras
-that saw a mark must meet in one point; for a camera triple this is the
-vanishing of the 3x3 determinant ``D`` of the three lines' coefficients.
-
-Two line models share one code path:
-
-``'plate'``
-    the anchor is the true principal point, which moves with the correction:
-    ``anchor_j = principal_point_j + correction_j`` (the source's plates).
-``'digital'``
-    the anchor is the camera centre projected onto the plane and stays fixed;
-    the correction only turns the direction (a rover rig, pixels).
+The lines along which the cameras see a mark, projected onto the plane their
+parallel axes are orthogonal to, must meet in one point: for a camera triple,
+the 3x3 determinant ``D`` of the three lines' coefficients vanishes. Both
+line models, ``'plate'`` (the source's plates, the anchor moves with the
+correction) and ``'digital'`` (a rover rig, fixed anchors), take one code
+path; :mod:`stereo_normal_ros.core.concurrency` describes them.
 
 Concurrency cannot see a common shift of all principal points nor a common
 scaling of their layout about its centroid (the *gauge*, three directions of
 the ``2n`` unknowns). The solver returns the minimum-norm correction
 orthogonal to the gauge and reports the gauge and the conditioning.
 
-The line models and their determinants are in
+The determinants and their Jacobian are in
 :mod:`stereo_normal_ros.core.concurrency`, the gauge in
 :mod:`stereo_normal_ros.core.gauge`, the verification against marks of known
 coordinates in :mod:`stereo_normal_ros.core.verification`; this module solves.
