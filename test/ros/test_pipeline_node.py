@@ -21,7 +21,7 @@ from stereo_normal_ros.ros.pointcloud import read_float_fields
 from stereo_normal_ros.ros.triangulation_node import POINT_FIELDS
 from stereo_normal_ros.tools.real_pair import load_motorcycle
 from stereo_normal_ros.tools.ros_env import child_environment, default_config_file
-from test_real_pair import _infos
+from test_real_pair import _through_both_nodes
 from waiting import OutputLines, wait_until
 
 
@@ -35,12 +35,7 @@ def _one_frame(pair, single_process):
     params = rig_parameters(pair.calibration.baseline_m, extra={'max_disparity_px': 80.0})
     pipeline = Pipeline(params, params, single_process=single_process)
     try:
-        assert pipeline.send_camera_info(
-            _infos(pair), lambda: pipeline.triangulation.pairs.pair is not None)
-        [pairs_msg] = pipeline.send_images({'left': pair.left, 'right': pair.right},
-                                           stamp_ns=10 ** 9)
-        assert pipeline.wait_for(lambda: pipeline.count('points') == 1)
-        [points_msg] = pipeline.received['points']
+        pairs_msg, points_msg = _through_both_nodes(pipeline, pair)
         counts = pipeline.triangulation.counts()
     finally:
         pipeline.close()

@@ -89,15 +89,21 @@ def _run_pipeline(pair, triangulation=True):
     return pipeline
 
 
+def _through_both_nodes(pipeline, pair):
+    """Send the pair's camera info, then its images; return (keypoint_pairs, points)."""
+    assert pipeline.send_camera_info(
+        _infos(pair), lambda: pipeline.triangulation.pairs.pair is not None)
+    [pairs_msg] = pipeline.send_images({'left': pair.left, 'right': pair.right},
+                                       stamp_ns=10 ** 9)
+    assert pipeline.wait_for(lambda: pipeline.count('points') == 1)
+    [points_msg] = pipeline.received['points']
+    return pairs_msg, points_msg
+
+
 def test_images_to_points_through_both_nodes_match_the_ground_truth(pair):
     pipeline = _run_pipeline(pair)
     try:
-        assert pipeline.send_camera_info(
-            _infos(pair), lambda: pipeline.triangulation.pairs.pair is not None)
-        [pairs_msg] = pipeline.send_images({'left': pair.left, 'right': pair.right},
-                                           stamp_ns=10 ** 9)
-        assert pipeline.wait_for(lambda: pipeline.count('points') == 1)
-        points_msg = pipeline.received['points'][0]
+        pairs_msg, points_msg = _through_both_nodes(pipeline, pair)
         counts = pipeline.matcher.counts()
     finally:
         pipeline.close()
