@@ -43,7 +43,6 @@ every start. :func:`warm_up` compiles or loads them ahead of the first pair.
 
 from dataclasses import dataclass
 import math
-import time
 import typing
 from typing import Any, Dict, Optional, Sequence, Tuple
 
@@ -53,8 +52,8 @@ from numpy.typing import ArrayLike
 from stereo_normal_ros.core.geometry import (
     adjacent_columns, NormalStereoRig, pair_principal_points)
 from stereo_normal_ros.core.kernels.runtime import (
-    backend_or_default, describe, float32_limit, jit, numba, numpy_report, read_only,
-    require_numba, run_in_two_threads, ThreadScratch, warm_up_report)
+    backend_or_default, describe, float32_limit, jit, numba, read_only, require_numba,
+    run_in_two_threads, ThreadScratch, warm_up_kernels)
 
 
 __all__ = [
@@ -645,14 +644,15 @@ def warm_up() -> Dict[str, Any]:
     Returns
     -------
     dict
-        ``backend``, ``seconds`` taken, and for numba ``version``,
-        ``loaded_from_cache`` (True when nothing had to be compiled) and
-        ``cache_error`` (why nothing is cached, or None).
+        The report of :func:`~stereo_normal_ros.core.kernels.runtime.warm_up_kernels`
+        (``backend``, ``seconds``, whether anything was compiled).
 
     """
-    start = time.perf_counter()
-    if numba is None:
-        return numpy_report()
+    return warm_up_kernels(_warm_up_calls, (_records_serial,))
+
+
+def _warm_up_calls() -> None:
+    """Call the numba kernel with each input dtype, thread count and output."""
     rig = NormalStereoRig.from_geometry([0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 1.0],
                                         [1.0, 0.0, 0.0], 500.0)
     kernel = SignedPairKernel.from_rig(rig)
@@ -664,4 +664,3 @@ def warm_up() -> Dict[str, Any]:
             triangulate_records(kernel, pairs, out, threads=threads, backend='numba')
             triangulate_records(kernel, pairs, out, valid_out=valid, threads=threads,
                                 backend='numba')
-    return warm_up_report(start, (_records_serial,))
