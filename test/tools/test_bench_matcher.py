@@ -21,8 +21,13 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     variants = [row['variant'] for row in result['frame_rate']]
     assert variants == ['row search (default)', 'orb, 1 level', 'orb, 8 levels',
                         'row search, no subpixel']
+    # One disparity range for all: stereo_image_proc's, 64 px at this size.
+    [rounds] = result['rounds']
+    assert rounds['size'] == '741x500' and rounds['rounds'] == 2 and rounds['disparities'] == 64
+    assert len(rounds['load_average']['before']) == len(rounds['load_average']['after']) == 3
     for row in result['frame_rate']:
         assert row['size'] == '741x500' and row['features'] == 2000
+        assert row['disparities'] == 64 and row['frames'] == 2
         assert list(row['stages_ms']) == list(bench_matcher.STAGES)
         assert all(value >= 0.0 for value in row['stages_ms'].values())
         assert row['stages_ms']['grey_conversion'] > 0.0 and row['stages_ms']['distances'] > 0.0
@@ -38,8 +43,13 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
         assert 0.0 < row['median_depth_error_percent'] < 1.0
     assert peers['StereoBM']['points'] == 282_594        # stereo_image_proc's defaults
     assert [row['peer'] for row in result['ratios']] == ['StereoBM', 'StereoSGBM']
+    ours = result['frame_rate'][0]
     for row in result['ratios']:
-        assert row['peer_over_matcher'] > 0.0
+        assert row['rounds'] == 2
+        assert row['peer_over_matcher'] == pytest.approx(
+            peers[row['peer']]['median_ms'] / ours['median_ms'])
+        low, high = row['per_round_ratio_range']
+        assert 0.0 < low <= row['per_round_ratio'] <= high
     assert [row['target_ratio'] for row in result['ratios']] == [2.5, None]
     # The pipelines, with the launch files' default transports, against their compute.
     [compute] = result['compute']
