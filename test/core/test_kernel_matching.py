@@ -87,7 +87,8 @@ def test_numba_and_numpy_row_search_are_identical():
     rng = np.random.default_rng(8)
     rows = rng.integers(16, 484, 400)
     columns = rng.integers(16, 725, 400)
-    for radius, step in ((4, 2), (4, 1), (3, 3), (6, 4)):
+    # Templates of 3 to 31 taps a row: whole groups of five taps and padded ones.
+    for radius, step in ((4, 2), (4, 1), (3, 3), (6, 4), (5, 1), (7, 1), (15, 1), (15, 2)):
         first = columns - rng.integers(0, 120, 400)
         last = first + rng.integers(-3, 90, 400)
         numba_result = row_search(*gray, rows, columns, first, last, radius, step,
@@ -96,6 +97,22 @@ def test_numba_and_numpy_row_search_are_identical():
                                   backend='numpy')
         for got, expected in zip(numba_result, numpy_result):
             np.testing.assert_array_equal(got, expected)
+
+
+@pytest.mark.parametrize('backend', BACKENDS)
+def test_row_search_ties_take_the_first_best_and_the_next_as_second(backend):
+    # A texture of period 7: equal best correlations every 7 px.
+    rng = np.random.default_rng(10)
+    a = np.tile(rng.integers(0, 256, (40, 7), dtype=np.uint8), (1, 20))
+    searched = a.copy()
+    searched[:, 50:] = 50                        # flat: windows centred at 54 and on score none
+    rows = np.array([20, 20, 15])
+    columns = np.array([60, 61, 70])
+    best, top, second, low, _ = row_search(a, searched, rows, columns, columns - 40, columns,
+                                           4, 2, backend=backend)
+    assert low.tolist() == [20, 21, 30]
+    assert best.tolist() == [25, 26, 35]         # the first of the equal bests
+    assert np.all(top == pytest.approx(1.0)) and np.all(second == pytest.approx(1.0))
 
 
 @pytest.mark.parametrize('backend', BACKENDS)

@@ -3,6 +3,9 @@
 """
 The matcher's loops: Hamming distances, patch correlation, the row search and bucketing.
 
+(The census descriptors are in :mod:`~stereo_normal_ros.core.kernels.census`;
+:func:`warm_up` compiles them too.)
+
 Each comes in two implementations that compute the same numbers: a numba
 loop (compiled with :func:`stereo_normal_ros.core.kernels.runtime.jit`: cached on
 disk, no fast-math) and a numpy reference, run where numba cannot be
@@ -10,9 +13,12 @@ imported. Identity holds by construction: the Hamming distances are
 integer popcounts, and the correlation's five sums (of the patch, the
 window, their squares and their product) are exact integer sums of 8-bit
 pixels, combined into the score by the same float64 operations in the
-same order in both. The row search's sums are exact integer sums too, its
-best and second-best choices the same comparisons in the same order; the
-bucketing sorts with a stable sort in both.
+same order in both. The row search's sums are exact integer sums too
+(its loop multiplies each sampled row of the searched image by five
+template taps per pass and sums the windows from column sums: integer
+sums in any order), its best and second-best choices the same comparisons
+in the same order (one pass in the loop, two in numpy); the bucketing
+sorts with a stable sort in both.
 """
 
 import time
@@ -20,6 +26,8 @@ from typing import Any, Dict
 
 import numpy as np
 
+from stereo_normal_ros.core.kernels import census
+from stereo_normal_ros.core.kernels.census import census_descriptors
 from stereo_normal_ros.core.kernels.runtime import (
     backend_or_default, jit, numba, numpy_report, read_only, warm_up_report)
 
@@ -30,6 +38,8 @@ _M1 = np.uint64(0x5555555555555555)
 _M2 = np.uint64(0x3333333333333333)
 _M4 = np.uint64(0x0F0F0F0F0F0F0F0F)
 _H01 = np.uint64(0x0101010101010101)
+# The row search multiplies a sampled row by this many template taps per pass.
+_TAP_GROUP = 5
 
 
 # --------------------------------------------------------------------------
@@ -255,12 +265,18 @@ def _row_search_numpy(gray_t, gray_s, rows, columns, first, last, radius, step):
     return best, best_score, second_score, low, high
 
 
-def _row_search_loop(gray_t, gray_s, rows, columns, low, high, radius, step, scratch, scores,
-                     best, best_score, second_score):
+def _row_search_loop(gray_t, gray_s, rows, columns, low, high, radius, step, template, lines,
+                     column_sums, sums, scores, best, best_score, second_score):
     taps = radius // step
     size = 2 * taps + 1
+    groups = template.shape[1] // _TAP_GROUP
     n = float(size * size)
     reach = taps * step                          # the outermost samples' offset
+    column_sum = column_sums[0]
+    column_square = column_sums[1]
+    acc = sums[0]
+    sw = sums[1]
+    sww = sums[2]
     for k in range(rows.shape[0]):
         best[k] = -1
         best_score[k] = -np.inf
@@ -269,50 +285,83 @@ def _row_search_loop(gray_t, gray_s, rows, columns, low, high, radius, step, scr
         if count <= 0:
             continue
         span = count + 2 * reach
-        line = scratch[0, :span]
-        acc = scratch[1, :count]
-        sw = scratch[2, :count]
-        sww = scratch[3, :count]
-        acc[:] = 0
-        sw[:] = 0
-        sww[:] = 0
         r0 = rows[k] - reach
         c0 = columns[k] - reach
         x0 = low[k] - reach
         sp = 0
         spp = 0
         for i in range(size):
-            source = gray_s[r0 + i * step, x0:x0 + span]
-            for x in range(span):
-                line[x] = source[x]
             for j in range(size):
                 p = np.int32(gray_t[r0 + i * step, c0 + j * step])
+                template[i, j] = p
                 sp += p
                 spp += np.int64(p) * p
-                segment = line[j * step:j * step + count]
+        for x in range(span):
+            column_sum[x] = 0
+            column_square[x] = 0
+        for q in range(count):
+            acc[q] = 0
+        for i in range(size):
+            # One sampled row of the searched image: its pixels, their sums
+            # down the sampled rows, and the template's products with it,
+            # five taps per pass (the columns past the template are zero).
+            source = gray_s[r0 + i * step, x0:x0 + span]
+            line = lines[i]
+            for x in range(span):
+                w = np.int32(source[x])
+                line[x] = w
+                column_sum[x] += w
+                column_square[x] += w * w
+            for g in range(groups):
+                j = _TAP_GROUP * g
+                p0 = template[i, j]
+                p1 = template[i, j + 1]
+                p2 = template[i, j + 2]
+                p3 = template[i, j + 3]
+                p4 = template[i, j + 4]
+                l0 = line[j * step:]
+                l1 = line[(j + 1) * step:]
+                l2 = line[(j + 2) * step:]
+                l3 = line[(j + 3) * step:]
+                l4 = line[(j + 4) * step:]
                 for q in range(count):
-                    w = segment[q]
-                    acc[q] += p * w
-                    sw[q] += w
-                    sww[q] += w * w
+                    acc[q] += p0 * l0[q] + p1 * l1[q] + p2 * l2[q] + p3 * l3[q] + p4 * l4[q]
+        for q in range(count):
+            sw[q] = 0
+            sww[q] = 0
+        for j in range(size):
+            sums_j = column_sum[j * step:]
+            squares_j = column_square[j * step:]
+            for q in range(count):
+                sw[q] += sums_j[q]
+                sww[q] += squares_j[q]
         sp_f = float(sp)
         vp = n * float(spp) - sp_f * sp_f
-        top = -np.inf
-        at = -1
         score = scores[:count]
         for q in range(count):
             b = float(sw[q])
-            s = (n * float(acc[q]) - sp_f * b) / np.sqrt(vp * (n * float(sww[q]) - b * b))
-            score[q] = s
+            score[q] = (n * float(acc[q]) - sp_f * b) / np.sqrt(vp * (n * float(sww[q]) - b * b))
+        # The best (the first of equals) and the best more than 1 px from
+        # it, in one pass: when a new best comes at q, the best so far of
+        # the centres up to q - 2 is the second.
+        top = -np.inf
+        at = -1
+        rest = -np.inf
+        up_to_before = -np.inf                   # the best of the centres up to q - 2
+        up_to_last = -np.inf                     # ... up to q - 1
+        for q in range(count):
+            s = score[q]
             if s > top:
                 top = s
                 at = q
+                rest = up_to_before
+            elif q - at > 1 and s > rest:
+                rest = s
+            up_to_before = up_to_last
+            if s > up_to_last:
+                up_to_last = s
         if at < 0:
             continue
-        rest = -np.inf
-        for q in range(count):
-            if abs(q - at) > 1 and score[q] > rest:
-                rest = score[q]
         best[k] = low[k] + at
         best_score[k] = top
         second_score[k] = rest
@@ -366,12 +415,20 @@ def row_search(gray_t: np.ndarray, gray_s: np.ndarray, rows: np.ndarray, columns
     best_score = np.empty(k)
     second_score = np.empty(k)
     widest = int(max(0, (high - low + 1).max(initial=0)))
+    size = 2 * (radius // step) + 1
+    groups = -(-size // _TAP_GROUP)
+    # The template's taps, padded with zero taps to whole groups of five,
+    # and the sampled rows, long enough for the padded taps' reads.
+    template = np.zeros((size, _TAP_GROUP * groups), dtype=np.int32)
+    width = widest + _TAP_GROUP * groups * step + 1
+    lines = np.zeros((size, width), dtype=np.int32)
     # int32 sums are exact: at most (2 * 15 + 1) ** 2 taps of 255 ** 2.
-    scratch = np.empty((4, widest + 2 * radius), dtype=np.int32)
+    column_sums = np.empty((2, width), dtype=np.int32)
+    sums = np.empty((3, widest + 1), dtype=np.int32)
     scores = np.empty(widest + 1)
     _row_search_compiled(np.ascontiguousarray(gray_t), np.ascontiguousarray(gray_s), rows,
-                         columns, low, high, radius, step, scratch, scores, best, best_score,
-                         second_score)
+                         columns, low, high, radius, step, template, lines, column_sums, sums,
+                         scores, best, best_score, second_score)
     return best, best_score, second_score, low, high
 
 
@@ -487,6 +544,7 @@ def warm_up() -> Dict[str, Any]:
     for image in (gray, read_only(gray)):
         correlation_scores(image, image, row, column, column, 2, 2, backend='numba')
         row_search(image, image, row, column, column - 4, column + 4, 2, 1, backend='numba')
+        census_descriptors(image, column, row, 3, 4, backend='numba')
     strongest_per_cell(np.zeros(2, dtype=np.int64), np.zeros(2), 1, 1, 2, backend='numba')
     return warm_up_report(start, (_hamming_compiled, _scores_compiled, _row_search_compiled,
-                                  _strongest_compiled))
+                                  _strongest_compiled) + census.compiled_kernels())

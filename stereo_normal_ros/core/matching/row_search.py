@@ -22,7 +22,7 @@ For matching along other directions (and the tracks of more cameras) the
 corners carry a census descriptor: 62 bits, the 7 x 9 window's pixels
 against its centre.
 
-numpy and OpenCV's FAST; no ROS.
+numpy, OpenCV's FAST and the compiled kernels; no ROS.
 """
 
 import time
@@ -32,6 +32,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from stereo_normal_ros.core.kernels.census import census_descriptors as census_kernel
 from stereo_normal_ros.core.kernels.matching import row_search, strongest_per_cell
 from stereo_normal_ros.core.matching.config import MatcherConfig
 from stereo_normal_ros.core.matching.descriptors import Features, PairMatches
@@ -80,15 +81,7 @@ def census_descriptors(gray: np.ndarray, columns: np.ndarray, rows: np.ndarray) 
         62 bits (row by row, the centre left out) and 2 zero bits.
 
     """
-    half_v, half_u = CENSUS_SIZE[0] // 2, CENSUS_SIZE[1] // 2
-    dv, du = np.mgrid[-half_v:half_v + 1, -half_u:half_u + 1]
-    dv, du = dv.ravel(), du.ravel()
-    centre = dv.size // 2
-    dv, du = np.delete(dv, centre), np.delete(du, centre)
-    window = gray[rows[:, None] + dv, columns[:, None] + du]
-    bits = window > gray[rows, columns][:, None]
-    bits = np.pad(bits, ((0, 0), (0, 64 - bits.shape[1])))
-    return np.packbits(bits, axis=1)
+    return census_kernel(gray, columns, rows, CENSUS_SIZE[0] // 2, CENSUS_SIZE[1] // 2)
 
 
 def detect_corners(gray: np.ndarray, config: MatcherConfig, fast: Any,
