@@ -54,10 +54,13 @@ def test_numba_and_numpy_correlation_are_identical():
     row = rng.integers(8, 72, 300)
     column_a = rng.integers(8, 112, 300)
     column_b = rng.integers(10, 110, 300)
+    # 300 matches: whole blocks of the compiled loop and a part block.
     for radius, search in ((4, 2), (3, 3), (7, 1)):
         np.testing.assert_array_equal(
             correlation_scores(a, b, row, column_a, column_b, radius, search, backend='numba'),
             correlation_scores(a, b, row, column_a, column_b, radius, search, backend='numpy'))
+    assert correlation_scores(a, b, row[:0], column_a[:0], column_b[:0], 4, 2,
+                              backend='numba').shape == (0, 3, 5)
 
 
 @pytest.mark.parametrize('backend', BACKENDS)

@@ -12,8 +12,8 @@ disk, no fast-math) and a numpy reference, run where numba cannot be
 imported. Identity holds by construction: the Hamming distances are
 integer popcounts, and the correlation's five sums (of the patch, the
 window, their squares and their product) are exact integer sums of 8-bit
-pixels, combined into the score by the same float64 operations in the
-same order in both. The row search's sums are exact integer sums too
+pixels (the loop sums a block of matches side by side), combined into the
+score by the same float64 operations in the same order in both. The row search's sums are exact integer sums too
 (its loop multiplies each sampled row of the searched image by five
 template taps per pass and sums the windows from column sums: integer
 sums in any order), its best and second-best choices the same comparisons
@@ -40,6 +40,8 @@ _M4 = np.uint64(0x0F0F0F0F0F0F0F0F)
 _H01 = np.uint64(0x0101010101010101)
 # The row search multiplies a sampled row by this many template taps per pass.
 _TAP_GROUP = 5
+# The patch correlation sums this many matches side by side.
+_SCORE_BLOCK = 64
 
 
 # --------------------------------------------------------------------------
@@ -138,41 +140,75 @@ def _scores_numpy(gray_a, gray_b, row, column_a, column_b, radius, search):
     return out
 
 
-def _scores_loop(gray_a, gray_b, row, column_a, column_b, radius, search, out):
+def _scores_loop(gray_a, gray_b, row, column_a, column_b, radius, search, patch, region,
+                 column_sum, column_square, sums, patch_sums, out):
+    # A block of matches at a time, each pixel's values of the block side
+    # by side (patch[tap, m], region[pixel, m]): every sum is a loop along
+    # the block, the same integer sums as pixel by pixel.
     size = 2 * radius + 1
     n = float(size * size)
     shifts = 2 * search + 1
     width = size + 2 * search
-    patch = np.empty((size, size), dtype=np.int32)
-    region = np.empty((size + 2, width), dtype=np.int32)
-    for k in range(row.shape[0]):
-        r0 = row[k] - radius
-        ca = column_a[k] - radius
-        cb = column_b[k] - radius - search
-        sum_p = 0
-        sum_pp = 0
-        for i in range(size):
-            for j in range(size):
-                p = np.int32(gray_a[r0 + i, ca + j])
-                patch[i, j] = p
-                sum_p += p
-                sum_pp += p * p
-        for i in range(size + 2):
-            for j in range(width):
-                region[i, j] = np.int32(gray_b[r0 - 1 + i, cb + j])
+    block = patch.shape[1]
+    acc = sums[0]
+    sw = sums[1]
+    sww = sums[2]
+    sum_p = patch_sums[0]
+    sum_pp = patch_sums[1]
+    for k0 in range(0, row.shape[0], block):
+        kb = min(block, row.shape[0] - k0)
+        for m in range(kb):
+            k = k0 + m
+            r0 = row[k] - radius
+            ca = column_a[k] - radius
+            cb = column_b[k] - radius - search
+            total = 0
+            squares = 0
+            for i in range(size):
+                for j in range(size):
+                    p = np.int32(gray_a[r0 + i, ca + j])
+                    patch[i * size + j, m] = p
+                    total += p
+                    squares += p * p
+            sum_p[m] = total
+            sum_pp[m] = squares
+            for i in range(size + 2):
+                for j in range(width):
+                    region[i * width + j, m] = np.int32(gray_b[r0 - 1 + i, cb + j])
         for dv in range(3):
+            for c in range(width):
+                cs = column_sum[c]
+                cq = column_square[c]
+                for m in range(kb):
+                    cs[m] = 0
+                    cq[m] = 0
+                for i in range(size):
+                    pixels = region[(dv + i) * width + c]
+                    for m in range(kb):
+                        w = pixels[m]
+                        cs[m] += w
+                        cq[m] += w * w
             for du in range(shifts):
-                sum_w = 0
-                sum_ww = 0
-                sum_pw = 0
+                for m in range(kb):
+                    acc[m] = 0
+                    sw[m] = 0
+                    sww[m] = 0
+                for j in range(size):
+                    cs = column_sum[du + j]
+                    cq = column_square[du + j]
+                    for m in range(kb):
+                        sw[m] += cs[m]
+                        sww[m] += cq[m]
                 for i in range(size):
                     for j in range(size):
-                        w = region[dv + i, du + j]
-                        sum_w += w
-                        sum_ww += w * w
-                        sum_pw += w * patch[i, j]
-                out[k, dv, du] = _score_compiled(n, float(sum_p), float(sum_pp), float(sum_w),
-                                                 float(sum_ww), float(sum_pw))
+                        taps = patch[i * size + j]
+                        pixels = region[(dv + i) * width + du + j]
+                        for m in range(kb):
+                            acc[m] += taps[m] * pixels[m]
+                for m in range(kb):
+                    out[k0 + m, dv, du] = _score_compiled(
+                        n, float(sum_p[m]), float(sum_pp[m]), float(sw[m]), float(sww[m]),
+                        float(acc[m]))
 
 
 def correlation_scores(gray_a: np.ndarray, gray_b: np.ndarray, row: np.ndarray,
@@ -210,8 +246,17 @@ def correlation_scores(gray_a: np.ndarray, gray_b: np.ndarray, row: np.ndarray,
     if backend_or_default(backend) == 'numpy' or numba is None:
         return _scores_numpy(gray_a, gray_b, row, column_a, column_b, radius, search)
     out = np.empty((row.shape[0], 3, 2 * search + 1), dtype=np.float64)
+    size, width = 2 * radius + 1, 2 * radius + 1 + 2 * search
+    block = _SCORE_BLOCK
+    # int32 sums are exact: at most (2 * 15 + 1) ** 2 pixels of 255 ** 2.
     _scores_compiled(np.ascontiguousarray(gray_a), np.ascontiguousarray(gray_b), row,
-                     column_a, column_b, radius, search, out)
+                     column_a, column_b, radius, search,
+                     np.empty((size * size, block), dtype=np.int32),
+                     np.empty(((size + 2) * width, block), dtype=np.int32),
+                     np.empty((width, block), dtype=np.int32),
+                     np.empty((width, block), dtype=np.int32),
+                     np.empty((3, block), dtype=np.int32),
+                     np.empty((2, block), dtype=np.int64), out)
     return out
 
 
