@@ -52,16 +52,24 @@ stereo_normal_triangulation:
 # from this file); its rig is the /** section's.
 stereo_keypoint_matcher:
   ros__parameters:
-    detector: orb                           # orb, sift or akaze
+    detector: row_search                    # row_search, orb, sift or akaze
     max_features: 2000                      # per image, after grid bucketing
     grid_columns: 8
     grid_rows: 6
+    # The row search (left corners found along the right image's rows):
+    corner_threshold: 20                    # FAST threshold of its corners
+    uniqueness_ratio: 0.5                   # 1 - best < this * (1 - second best correlation)
+    search_step_px: 2                       # its correlation patch sampled every 2 px
+    # Descriptor matching: detector orb, sift or akaze, and the row search's
+    # census descriptors along the top camera's bases (the tracks).
+    max_row_difference_px: 1.0              # across the base (|v_left - v_right|), px
+    ratio: 0.8                              # Lowe's ratio test
+    # Detector orb only:
     orb_levels: 1                           # one scale: a rectified pair has no scale change
-    fast_threshold: 12
-    max_row_difference_px: 1.0              # |v_left - v_right| of a candidate pair
+    fast_threshold: 12                      # ORB's FAST threshold
+    # Every detector:
     min_disparity_px: 0.0                   # u_left - u_right, pixels
     max_disparity_px: 256.0
-    ratio: 0.8                              # Lowe's ratio test
     cross_check: true                       # mutual best matches only
     subpixel: true                          # patch correlation along the row
     min_correlation: 0.6

@@ -287,7 +287,7 @@ def test_the_colcon_installed_matcher_runs_on_the_shipped_parameters(colcon_inst
         process.send_signal(signal.SIGINT)
         output = output.finish()
     assert process.returncode == 0, output
-    assert 'matching left/right (orb, 2000 features)' in output
+    assert 'matching left/right (row_search, 2000 features)' in output
     assert 'shutting down; counts' in output
 
 

@@ -25,6 +25,7 @@ against its centre.
 numpy, OpenCV's FAST and the compiled kernels; no ROS.
 """
 
+import operator
 import time
 import types
 from typing import Any
@@ -42,6 +43,7 @@ __all__ = ['CENSUS_SIZE', 'census_descriptors', 'detect_corners', 'match_along_r
 #: Rows and columns of the census window.
 CENSUS_SIZE = (7, 9)
 _CROSS_CHECK_PX = 1
+_RESPONSE = operator.attrgetter('response')
 
 
 class _Clock:
@@ -111,8 +113,7 @@ def detect_corners(gray: np.ndarray, config: MatcherConfig, fast: Any,
     keypoints = fast.detect(gray, None)
     uv = cv2.KeyPoint_convert(keypoints).astype(np.float64).reshape(-1, 2) if keypoints \
         else np.empty((0, 2))
-    response = np.fromiter((k.response for k in keypoints), dtype=np.float64,
-                           count=len(keypoints))
+    response = np.fromiter(map(_RESPONSE, keypoints), dtype=np.float64, count=len(keypoints))
     clock.lap('detection')
     border = border_px(config)
     column = np.rint(uv[:, 0]).astype(np.int64)
