@@ -137,7 +137,11 @@ def test_numba_and_numpy_bucketing_are_identical():
     rng = np.random.default_rng(9)
     cell = rng.integers(0, 48, 6000)
     response = rng.integers(10, 60, 6000).astype(np.float64)    # FAST's integer responses tie
-    for per_cell, count in ((42, 2000), (1, 30), (200, 4000), (100, 7000), (5, 100)):
-        np.testing.assert_array_equal(
-            strongest_per_cell(cell, response, 48, per_cell, count, backend='numba'),
-            strongest_per_cell(cell, response, 48, per_cell, count, backend='numpy'))
+    # Whole numbers of a narrow range (ordered by counting), negative ones,
+    # a range too wide to count, and fractions (both ordered by merge sort).
+    for strengths in (response, response - 35.0, response * 3000.0, response + 0.5,
+                      rng.normal(0.0, 1.0, 6000)):
+        for per_cell, count in ((42, 2000), (1, 30), (200, 4000), (100, 7000), (5, 100)):
+            np.testing.assert_array_equal(
+                strongest_per_cell(cell, strengths, 48, per_cell, count, backend='numba'),
+                strongest_per_cell(cell, strengths, 48, per_cell, count, backend='numpy'))

@@ -13,12 +13,13 @@ imported. Identity holds by construction: the Hamming distances are
 integer popcounts, and the correlation's five sums (of the patch, the
 window, their squares and their product) are exact integer sums of 8-bit
 pixels (the loop sums a block of matches side by side), combined into the
-score by the same float64 operations in the same order in both. The row search's sums are exact integer sums too
-(its loop multiplies each sampled row of the searched image by five
-template taps per pass and sums the windows from column sums: integer
-sums in any order), its best and second-best choices the same comparisons
-in the same order (one pass in the loop, two in numpy); the bucketing
-sorts with a stable sort in both.
+score by the same float64 operations in the same order in both. The row
+search's sums are exact integer sums too (its loop multiplies each sampled
+row of the searched image by five template taps per pass and sums the
+windows from column sums: integer sums in any order), its best and
+second-best choices the same comparisons in the same order (one pass in
+the loop, two in numpy); the bucketing sorts with a stable sort in both (a
+counting sort for FAST's whole-number scores in the loop, the same order).
 """
 
 import time
@@ -42,6 +43,8 @@ _H01 = np.uint64(0x0101010101010101)
 _TAP_GROUP = 5
 # The patch correlation sums this many matches side by side.
 _SCORE_BLOCK = 64
+# Bucketing orders whole-number responses of at most this range by counting.
+_COUNTING_RANGE = 65535
 
 
 # --------------------------------------------------------------------------
@@ -496,8 +499,41 @@ def _strongest_numpy(cell, response, cells, per_cell, count):
     return order[np.sort(np.concatenate([kept, rest]))]
 
 
+def _descending_loop(response):
+    # The stable order of descending responses: by counting where they are
+    # whole numbers of a narrow range (FAST's scores), else by merge sort.
+    # Both order equal responses by index, as numpy's stable argsort does.
+    n = response.shape[0]
+    if n == 0:
+        return np.empty(0, dtype=np.int64)
+    low = response[0]
+    high = response[0]
+    countable = True
+    for p in range(n):
+        r = response[p]
+        if not (np.isfinite(r) and r == np.floor(r)):
+            countable = False
+            break
+        low = min(low, r)
+        high = max(high, r)
+    if not countable or high - low > _COUNTING_RANGE:
+        return np.argsort(-response, kind='mergesort')
+    # high - r is exact: whole numbers at most _COUNTING_RANGE apart.
+    start = np.zeros(int(high - low) + 2, dtype=np.int64)
+    for p in range(n):
+        start[int(high - response[p]) + 1] += 1
+    for v in range(start.shape[0] - 1):
+        start[v + 1] += start[v]
+    order = np.empty(n, dtype=np.int64)
+    for p in range(n):
+        key = int(high - response[p])
+        order[start[key]] = p
+        start[key] += 1
+    return order
+
+
 def _strongest_loop(cell, response, cells, per_cell, count):
-    order = np.argsort(-response, kind='mergesort')
+    order = _descending_compiled(response)
     taken = np.zeros(cells, dtype=np.int64)
     keep = np.zeros(order.shape[0], dtype=np.bool_)
     kept = 0
@@ -558,10 +594,11 @@ if numba is not None:
     _score_compiled = jit(_score, inline='always')
     _scores_compiled = jit(_scores_loop)
     _row_search_compiled = jit(_row_search_loop)
+    _descending_compiled = jit(_descending_loop)
     _strongest_compiled = jit(_strongest_loop)
 else:
     _hamming_compiled = _score_compiled = _scores_compiled = None
-    _row_search_compiled = _strongest_compiled = None
+    _row_search_compiled = _descending_compiled = _strongest_compiled = None
 
 
 def warm_up() -> Dict[str, Any]:
@@ -592,4 +629,5 @@ def warm_up() -> Dict[str, Any]:
         census_descriptors(image, column, row, 3, 4, backend='numba')
     strongest_per_cell(np.zeros(2, dtype=np.int64), np.zeros(2), 1, 1, 2, backend='numba')
     return warm_up_report(start, (_hamming_compiled, _scores_compiled, _row_search_compiled,
-                                  _strongest_compiled) + census.compiled_kernels())
+                                  _descending_compiled, _strongest_compiled)
+                          + census.compiled_kernels())
