@@ -120,6 +120,11 @@ def _median_ms(seconds):
     return 1e3 * float(np.median(seconds))
 
 
+def _per_round_ms(times):
+    """Return [[round, ms], ...] of a method's timed rounds, in order."""
+    return [[index, 1e3 * seconds] for index, seconds in sorted(times.items())]
+
+
 def interleaved_rounds(size_name: str, repeat: int) -> dict:
     """
     Time the matcher's variants and the dense peers in interleaved rounds at one size.
@@ -139,6 +144,7 @@ def interleaved_rounds(size_name: str, repeat: int) -> dict:
         accuracy, ``stages_ms``: each of `STAGES`' own median, which need
         not add up to the frame's); ``peers``: one row per dense peer
         (``median_ms``, ``best_ms``, ``frames``, ``points``, the accuracy);
+        each row also ``per_round_ms``, ``[round, ms]`` of every round timed;
         ``ratios``: per peer, its time over the default matcher's as the
         ratio of the medians (``peer_over_matcher``) and as the median of
         the per-round ratios (``per_round_ratio``, with its lowest and
@@ -195,7 +201,7 @@ def interleaved_rounds(size_name: str, repeat: int) -> dict:
         frame_rate.append({
             'size': size_text, 'variant': name, 'disparities': disparities,
             'frames': len(seconds), 'median_ms': ms, 'frames_per_s': 1e3 / ms,
-            'best_ms': 1e3 * float(np.min(seconds)),
+            'best_ms': 1e3 * float(np.min(seconds)), 'per_round_ms': _per_round_ms(times[name]),
             'features': int(matches.counts['features_a']), 'matches': len(matches),
             'judged': verdict.judged, 'correct_percent': verdict.correct_percent,
             'median_depth_error_percent': verdict.median_depth_error_percent,
@@ -211,7 +217,8 @@ def interleaved_rounds(size_name: str, repeat: int) -> dict:
         peer_rows.append({
             'size': size_text, 'peer': name, 'disparities': disparities,
             'frames': len(seconds), 'median_ms': ms, 'frames_per_s': 1e3 / ms,
-            'best_ms': 1e3 * float(np.min(seconds)), 'points': result.points,
+            'best_ms': 1e3 * float(np.min(seconds)), 'per_round_ms': _per_round_ms(times[name]),
+            'points': result.points,
             'judged': verdict.judged, 'correct_percent': verdict.correct_percent,
             'median_depth_error_percent': verdict.median_depth_error_percent})
     ours = frame_rate[0]

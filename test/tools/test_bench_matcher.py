@@ -4,6 +4,7 @@
 
 import json
 
+import numpy as np
 import pytest
 from stereo_normal_ros.tools import bench_matcher, cli
 
@@ -28,6 +29,8 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     for row in result['frame_rate']:
         assert row['size'] == '741x500' and row['features'] == 2000
         assert row['disparities'] == 64 and row['frames'] == 2
+        assert [r for r, _ in row['per_round_ms']] == [1, 2]
+        assert row['median_ms'] == pytest.approx(np.median([ms for _, ms in row['per_round_ms']]))
         assert list(row['stages_ms']) == list(bench_matcher.STAGES)
         assert all(value >= 0.0 for value in row['stages_ms'].values())
         assert row['stages_ms']['grey_conversion'] > 0.0 and row['stages_ms']['distances'] > 0.0
@@ -39,6 +42,7 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     for row in peers.values():
         assert row['size'] == '741x500' and row['disparities'] == 64 and row['frames'] == 2
         assert row['points'] > 200_000 and 0 < row['best_ms'] <= row['median_ms']
+        assert [r for r, _ in row['per_round_ms']] == [1, 2]
         assert 85.0 < row['correct_percent'] < 100.0
         assert 0.0 < row['median_depth_error_percent'] < 1.0
     assert peers['StereoBM']['points'] == 282_594        # stereo_image_proc's defaults
@@ -50,6 +54,10 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
             peers[row['peer']]['median_ms'] / ours['median_ms'])
         low, high = row['per_round_ratio_range']
         assert 0.0 < low <= row['per_round_ratio'] <= high
+        # The ratio of each round's own two times.
+        matcher_ms = dict(ours['per_round_ms'])
+        assert row['per_round_ratio'] == pytest.approx(np.median(
+            [ms / matcher_ms[index] for index, ms in peers[row['peer']]['per_round_ms']]))
     assert [row['target_ratio'] for row in result['ratios']] == [2.5, None]
     # The pipelines, with the launch files' default transports, against their compute.
     [compute] = result['compute']
