@@ -5,7 +5,8 @@ The row search of rectified horizontal pairs: left corners found along the right
 
 A rectified pair needs no invariance to rotation or scale, so no descriptor
 of the right image either: FAST corners of the left image only, the
-strongest per cell of a grid (:func:`~stereo_normal_ros.core.kernels.matching.strongest_per_cell`),
+strongest per cell of a grid
+(:func:`~stereo_normal_ros.core.kernels.bucketing.strongest_per_cell`),
 each one's patch (sampled every ``search_step_px``) correlated (zero-mean
 normalised cross-correlation) at every whole disparity of the range along
 the same row of the right image
@@ -33,8 +34,9 @@ from typing import Any
 import cv2
 import numpy as np
 
+from stereo_normal_ros.core.kernels.bucketing import strongest_per_cell
 from stereo_normal_ros.core.kernels.census import census_descriptors as census_kernel
-from stereo_normal_ros.core.kernels.matching import row_search, strongest_per_cell
+from stereo_normal_ros.core.kernels.matching import row_search
 from stereo_normal_ros.core.matching.config import MatcherConfig
 from stereo_normal_ros.core.matching.descriptors import Features, PairMatches
 
