@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 from stereo_normal_ros.core.kernels.matching import (
-    correlation_scores, pair_hamming_distances, row_search, strongest_per_cell)
+    correlation_scores, pair_hamming_distances, row_search)
 from stereo_normal_ros.core.kernels.runtime import numba
 
 BACKENDS = ['numpy'] + (['numba'] if numba is not None else [])
@@ -54,10 +54,13 @@ def test_numba_and_numpy_correlation_are_identical():
     row = rng.integers(8, 72, 300)
     column_a = rng.integers(8, 112, 300)
     column_b = rng.integers(10, 110, 300)
+    # 300 matches: whole blocks of the compiled loop and a part block.
     for radius, search in ((4, 2), (3, 3), (7, 1)):
         np.testing.assert_array_equal(
             correlation_scores(a, b, row, column_a, column_b, radius, search, backend='numba'),
             correlation_scores(a, b, row, column_a, column_b, radius, search, backend='numpy'))
+    assert correlation_scores(a, b, row[:0], column_a[:0], column_b[:0], 4, 2,
+                              backend='numba').shape == (0, 3, 5)
 
 
 @pytest.mark.parametrize('backend', BACKENDS)
@@ -87,7 +90,8 @@ def test_numba_and_numpy_row_search_are_identical():
     rng = np.random.default_rng(8)
     rows = rng.integers(16, 484, 400)
     columns = rng.integers(16, 725, 400)
-    for radius, step in ((4, 2), (4, 1), (3, 3), (6, 4)):
+    # Templates of 3 to 31 taps a row: whole groups of five taps and padded ones.
+    for radius, step in ((4, 2), (4, 1), (3, 3), (6, 4), (5, 1), (7, 1), (15, 1), (15, 2)):
         first = columns - rng.integers(0, 120, 400)
         last = first + rng.integers(-3, 90, 400)
         numba_result = row_search(*gray, rows, columns, first, last, radius, step,
@@ -99,25 +103,16 @@ def test_numba_and_numpy_row_search_are_identical():
 
 
 @pytest.mark.parametrize('backend', BACKENDS)
-def test_strongest_per_cell_fills_cells_then_the_strongest(backend):
-    cell = np.array([0, 0, 0, 1, 1, 2])
-    response = np.array([5.0, 9.0, 9.0, 1.0, 3.0, 2.0])
-    # Each cell's best one, strongest first; ties by index.
-    assert strongest_per_cell(cell, response, 3, 1, 3, backend=backend).tolist() == [1, 4, 5]
-    # A budget beyond the cells' share: the strongest of the rest fill it.
-    assert strongest_per_cell(cell, response, 3, 1, 5, backend=backend).tolist() == \
-        [1, 2, 0, 4, 5]
-    # More kept than the budget: the strongest of those kept.
-    assert strongest_per_cell(cell, response, 3, 2, 2, backend=backend).tolist() == [1, 2]
-    assert strongest_per_cell(cell[:0], response[:0], 3, 2, 2, backend=backend).shape == (0,)
-
-
-@pytest.mark.skipif(numba is None, reason='numba is not installed')
-def test_numba_and_numpy_bucketing_are_identical():
-    rng = np.random.default_rng(9)
-    cell = rng.integers(0, 48, 6000)
-    response = rng.integers(10, 60, 6000).astype(np.float64)    # FAST's integer responses tie
-    for per_cell, count in ((42, 2000), (1, 30), (200, 4000), (100, 7000), (5, 100)):
-        np.testing.assert_array_equal(
-            strongest_per_cell(cell, response, 48, per_cell, count, backend='numba'),
-            strongest_per_cell(cell, response, 48, per_cell, count, backend='numpy'))
+def test_row_search_ties_take_the_first_best_and_the_next_as_second(backend):
+    # A texture of period 7: equal best correlations every 7 px.
+    rng = np.random.default_rng(10)
+    a = np.tile(rng.integers(0, 256, (40, 7), dtype=np.uint8), (1, 20))
+    searched = a.copy()
+    searched[:, 50:] = 50                        # flat: windows centred at 54 and on score none
+    rows = np.array([20, 20, 15])
+    columns = np.array([60, 61, 70])
+    best, top, second, low, _ = row_search(a, searched, rows, columns, columns - 40, columns,
+                                           4, 2, backend=backend)
+    assert low.tolist() == [20, 21, 30]
+    assert best.tolist() == [25, 26, 35]         # the first of the equal bests
+    assert np.all(top == pytest.approx(1.0)) and np.all(second == pytest.approx(1.0))

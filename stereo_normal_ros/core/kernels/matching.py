@@ -1,7 +1,11 @@
 # SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
 # SPDX-License-Identifier: Apache-2.0
 """
-The matcher's loops: Hamming distances, patch correlation, the row search and bucketing.
+The matcher's loops: Hamming distances, patch correlation and the row search.
+
+(The census descriptors are in :mod:`~stereo_normal_ros.core.kernels.census`,
+the bucketing in :mod:`~stereo_normal_ros.core.kernels.bucketing`;
+:func:`warm_up` compiles them too.)
 
 Each comes in two implementations that compute the same numbers: a numba
 loop (compiled with :func:`stereo_normal_ros.core.kernels.runtime.jit`: cached on
@@ -9,26 +13,35 @@ disk, no fast-math) and a numpy reference, run where numba cannot be
 imported. Identity holds by construction: the Hamming distances are
 integer popcounts, and the correlation's five sums (of the patch, the
 window, their squares and their product) are exact integer sums of 8-bit
-pixels, combined into the score by the same float64 operations in the
-same order in both. The row search's sums are exact integer sums too, its
-best and second-best choices the same comparisons in the same order; the
-bucketing sorts with a stable sort in both.
+pixels (the loop sums a block of matches side by side), combined into the
+score by the same float64 operations in the same order in both. The row
+search's sums are exact integer sums too (its loop multiplies each sampled
+row of the searched image by five template taps per pass and sums the
+windows from column sums: integer sums in any order), its best and
+second-best choices the same comparisons in the same order (one pass in
+the loop, two in numpy).
 """
 
 from typing import Any, Dict
 
 import numpy as np
 
+from stereo_normal_ros.core.kernels import bucketing, census
+from stereo_normal_ros.core.kernels.bucketing import strongest_per_cell
+from stereo_normal_ros.core.kernels.census import census_descriptors
 from stereo_normal_ros.core.kernels.runtime import (
     backend_or_default, jit, numba, read_only, warm_up_kernels)
 
-__all__ = ['correlation_scores', 'pair_hamming_distances', 'row_search', 'strongest_per_cell',
-           'warm_up']
+__all__ = ['correlation_scores', 'pair_hamming_distances', 'row_search', 'warm_up']
 
 _M1 = np.uint64(0x5555555555555555)
 _M2 = np.uint64(0x3333333333333333)
 _M4 = np.uint64(0x0F0F0F0F0F0F0F0F)
 _H01 = np.uint64(0x0101010101010101)
+# The row search multiplies a sampled row by this many template taps per pass.
+_TAP_GROUP = 5
+# The patch correlation sums this many matches side by side.
+_SCORE_BLOCK = 64
 
 
 # --------------------------------------------------------------------------
@@ -127,41 +140,75 @@ def _scores_numpy(gray_a, gray_b, row, column_a, column_b, radius, search):
     return out
 
 
-def _scores_loop(gray_a, gray_b, row, column_a, column_b, radius, search, out):
+def _scores_loop(gray_a, gray_b, row, column_a, column_b, radius, search, patch, region,
+                 column_sum, column_square, sums, patch_sums, out):
+    # A block of matches at a time, each pixel's values of the block side
+    # by side (patch[tap, m], region[pixel, m]): every sum is a loop along
+    # the block, the same integer sums as pixel by pixel.
     size = 2 * radius + 1
     n = float(size * size)
     shifts = 2 * search + 1
     width = size + 2 * search
-    patch = np.empty((size, size), dtype=np.int32)
-    region = np.empty((size + 2, width), dtype=np.int32)
-    for k in range(row.shape[0]):
-        r0 = row[k] - radius
-        ca = column_a[k] - radius
-        cb = column_b[k] - radius - search
-        sum_p = 0
-        sum_pp = 0
-        for i in range(size):
-            for j in range(size):
-                p = np.int32(gray_a[r0 + i, ca + j])
-                patch[i, j] = p
-                sum_p += p
-                sum_pp += p * p
-        for i in range(size + 2):
-            for j in range(width):
-                region[i, j] = np.int32(gray_b[r0 - 1 + i, cb + j])
+    block = patch.shape[1]
+    acc = sums[0]
+    sw = sums[1]
+    sww = sums[2]
+    sum_p = patch_sums[0]
+    sum_pp = patch_sums[1]
+    for k0 in range(0, row.shape[0], block):
+        kb = min(block, row.shape[0] - k0)
+        for m in range(kb):
+            k = k0 + m
+            r0 = row[k] - radius
+            ca = column_a[k] - radius
+            cb = column_b[k] - radius - search
+            total = 0
+            squares = 0
+            for i in range(size):
+                for j in range(size):
+                    p = np.int32(gray_a[r0 + i, ca + j])
+                    patch[i * size + j, m] = p
+                    total += p
+                    squares += p * p
+            sum_p[m] = total
+            sum_pp[m] = squares
+            for i in range(size + 2):
+                for j in range(width):
+                    region[i * width + j, m] = np.int32(gray_b[r0 - 1 + i, cb + j])
         for dv in range(3):
+            for c in range(width):
+                cs = column_sum[c]
+                cq = column_square[c]
+                for m in range(kb):
+                    cs[m] = 0
+                    cq[m] = 0
+                for i in range(size):
+                    pixels = region[(dv + i) * width + c]
+                    for m in range(kb):
+                        w = pixels[m]
+                        cs[m] += w
+                        cq[m] += w * w
             for du in range(shifts):
-                sum_w = 0
-                sum_ww = 0
-                sum_pw = 0
+                for m in range(kb):
+                    acc[m] = 0
+                    sw[m] = 0
+                    sww[m] = 0
+                for j in range(size):
+                    cs = column_sum[du + j]
+                    cq = column_square[du + j]
+                    for m in range(kb):
+                        sw[m] += cs[m]
+                        sww[m] += cq[m]
                 for i in range(size):
                     for j in range(size):
-                        w = region[dv + i, du + j]
-                        sum_w += w
-                        sum_ww += w * w
-                        sum_pw += w * patch[i, j]
-                out[k, dv, du] = _score_compiled(n, float(sum_p), float(sum_pp), float(sum_w),
-                                                 float(sum_ww), float(sum_pw))
+                        taps = patch[i * size + j]
+                        pixels = region[(dv + i) * width + du + j]
+                        for m in range(kb):
+                            acc[m] += taps[m] * pixels[m]
+                for m in range(kb):
+                    out[k0 + m, dv, du] = _score_compiled(
+                        n, float(sum_p[m]), float(sum_pp[m]), float(sw[m]), float(sww[m]),
+                        float(acc[m]))
 
 
 def correlation_scores(gray_a: np.ndarray, gray_b: np.ndarray, row: np.ndarray,
@@ -199,8 +246,17 @@ def correlation_scores(gray_a: np.ndarray, gray_b: np.ndarray, row: np.ndarray,
     if backend_or_default(backend) == 'numpy' or numba is None:
         return _scores_numpy(gray_a, gray_b, row, column_a, column_b, radius, search)
     out = np.empty((row.shape[0], 3, 2 * search + 1), dtype=np.float64)
+    size, width = 2 * radius + 1, 2 * radius + 1 + 2 * search
+    block = _SCORE_BLOCK
+    # int32 sums are exact: at most (2 * 15 + 1) ** 2 pixels of 255 ** 2.
     _scores_compiled(np.ascontiguousarray(gray_a), np.ascontiguousarray(gray_b), row,
-                     column_a, column_b, radius, search, out)
+                     column_a, column_b, radius, search,
+                     np.empty((size * size, block), dtype=np.int32),
+                     np.empty(((size + 2) * width, block), dtype=np.int32),
+                     np.empty((width, block), dtype=np.int32),
+                     np.empty((width, block), dtype=np.int32),
+                     np.empty((3, block), dtype=np.int32),
+                     np.empty((2, block), dtype=np.int64), out)
     return out
 
 
@@ -254,12 +310,18 @@ def _row_search_numpy(gray_t, gray_s, rows, columns, first, last, radius, step):
     return best, best_score, second_score, low, high
 
 
-def _row_search_loop(gray_t, gray_s, rows, columns, low, high, radius, step, scratch, scores,
-                     best, best_score, second_score):
+def _row_search_loop(gray_t, gray_s, rows, columns, low, high, radius, step, template, lines,
+                     column_sums, sums, scores, best, best_score, second_score):
     taps = radius // step
     size = 2 * taps + 1
+    groups = template.shape[1] // _TAP_GROUP
     n = float(size * size)
     reach = taps * step                          # the outermost samples' offset
+    column_sum = column_sums[0]
+    column_square = column_sums[1]
+    acc = sums[0]
+    sw = sums[1]
+    sww = sums[2]
     for k in range(rows.shape[0]):
         best[k] = -1
         best_score[k] = -np.inf
@@ -268,50 +330,83 @@ def _row_search_loop(gray_t, gray_s, rows, columns, low, high, radius, step, scr
         if count <= 0:
             continue
         span = count + 2 * reach
-        line = scratch[0, :span]
-        acc = scratch[1, :count]
-        sw = scratch[2, :count]
-        sww = scratch[3, :count]
-        acc[:] = 0
-        sw[:] = 0
-        sww[:] = 0
         r0 = rows[k] - reach
         c0 = columns[k] - reach
         x0 = low[k] - reach
         sp = 0
         spp = 0
         for i in range(size):
-            source = gray_s[r0 + i * step, x0:x0 + span]
-            for x in range(span):
-                line[x] = source[x]
             for j in range(size):
                 p = np.int32(gray_t[r0 + i * step, c0 + j * step])
+                template[i, j] = p
                 sp += p
                 spp += np.int64(p) * p
-                segment = line[j * step:j * step + count]
+        for x in range(span):
+            column_sum[x] = 0
+            column_square[x] = 0
+        for q in range(count):
+            acc[q] = 0
+        for i in range(size):
+            # One sampled row of the searched image: its pixels, their sums
+            # down the sampled rows, and the template's products with it,
+            # five taps per pass (the columns past the template are zero).
+            source = gray_s[r0 + i * step, x0:x0 + span]
+            line = lines[i]
+            for x in range(span):
+                w = np.int32(source[x])
+                line[x] = w
+                column_sum[x] += w
+                column_square[x] += w * w
+            for g in range(groups):
+                j = _TAP_GROUP * g
+                p0 = template[i, j]
+                p1 = template[i, j + 1]
+                p2 = template[i, j + 2]
+                p3 = template[i, j + 3]
+                p4 = template[i, j + 4]
+                l0 = line[j * step:]
+                l1 = line[(j + 1) * step:]
+                l2 = line[(j + 2) * step:]
+                l3 = line[(j + 3) * step:]
+                l4 = line[(j + 4) * step:]
                 for q in range(count):
-                    w = segment[q]
-                    acc[q] += p * w
-                    sw[q] += w
-                    sww[q] += w * w
+                    acc[q] += p0 * l0[q] + p1 * l1[q] + p2 * l2[q] + p3 * l3[q] + p4 * l4[q]
+        for q in range(count):
+            sw[q] = 0
+            sww[q] = 0
+        for j in range(size):
+            sums_j = column_sum[j * step:]
+            squares_j = column_square[j * step:]
+            for q in range(count):
+                sw[q] += sums_j[q]
+                sww[q] += squares_j[q]
         sp_f = float(sp)
         vp = n * float(spp) - sp_f * sp_f
-        top = -np.inf
-        at = -1
         score = scores[:count]
         for q in range(count):
             b = float(sw[q])
-            s = (n * float(acc[q]) - sp_f * b) / np.sqrt(vp * (n * float(sww[q]) - b * b))
-            score[q] = s
+            score[q] = (n * float(acc[q]) - sp_f * b) / np.sqrt(vp * (n * float(sww[q]) - b * b))
+        # The best (the first of equals) and the best more than 1 px from
+        # it, in one pass: when a new best comes at q, the best so far of
+        # the centres up to q - 2 is the second.
+        top = -np.inf
+        at = -1
+        rest = -np.inf
+        up_to_before = -np.inf                   # the best of the centres up to q - 2
+        up_to_last = -np.inf                     # ... up to q - 1
+        for q in range(count):
+            s = score[q]
             if s > top:
                 top = s
                 at = q
+                rest = up_to_before
+            elif q - at > 1 and s > rest:
+                rest = s
+            up_to_before = up_to_last
+            if s > up_to_last:
+                up_to_last = s
         if at < 0:
             continue
-        rest = -np.inf
-        for q in range(count):
-            if abs(q - at) > 1 and score[q] > rest:
-                rest = score[q]
         best[k] = low[k] + at
         best_score[k] = top
         second_score[k] = rest
@@ -365,89 +460,21 @@ def row_search(gray_t: np.ndarray, gray_s: np.ndarray, rows: np.ndarray, columns
     best_score = np.empty(k)
     second_score = np.empty(k)
     widest = int(max(0, (high - low + 1).max(initial=0)))
+    size = 2 * (radius // step) + 1
+    groups = -(-size // _TAP_GROUP)
+    # The template's taps, padded with zero taps to whole groups of five,
+    # and the sampled rows, long enough for the padded taps' reads.
+    template = np.zeros((size, _TAP_GROUP * groups), dtype=np.int32)
+    width = widest + _TAP_GROUP * groups * step + 1
+    lines = np.zeros((size, width), dtype=np.int32)
     # int32 sums are exact: at most (2 * 15 + 1) ** 2 taps of 255 ** 2.
-    scratch = np.empty((4, widest + 2 * radius), dtype=np.int32)
+    column_sums = np.empty((2, width), dtype=np.int32)
+    sums = np.empty((3, widest + 1), dtype=np.int32)
     scores = np.empty(widest + 1)
     _row_search_compiled(np.ascontiguousarray(gray_t), np.ascontiguousarray(gray_s), rows,
-                         columns, low, high, radius, step, scratch, scores, best, best_score,
-                         second_score)
+                         columns, low, high, radius, step, template, lines, column_sums, sums,
+                         scores, best, best_score, second_score)
     return best, best_score, second_score, low, high
-
-
-# --------------------------------------------------------------------------
-# Bucketing: the strongest points of each grid cell
-# --------------------------------------------------------------------------
-
-def _strongest_numpy(cell, response, cells, per_cell, count):
-    order = np.argsort(-response, kind='stable')
-    in_order = cell[order]
-    by_cell = np.argsort(in_order, kind='stable')
-    sorted_cell = in_order[by_cell]
-    rank = np.empty(order.shape[0], dtype=np.int64)
-    rank[by_cell] = np.arange(order.shape[0]) - np.searchsorted(sorted_cell, sorted_cell)
-    keep = rank < per_cell
-    kept = np.flatnonzero(keep)
-    if kept.shape[0] >= count:
-        return order[kept[:count]]
-    rest = np.flatnonzero(~keep)[:count - kept.shape[0]]
-    return order[np.sort(np.concatenate([kept, rest]))]
-
-
-def _strongest_loop(cell, response, cells, per_cell, count):
-    order = np.argsort(-response, kind='mergesort')
-    taken = np.zeros(cells, dtype=np.int64)
-    keep = np.zeros(order.shape[0], dtype=np.bool_)
-    kept = 0
-    for position in range(order.shape[0]):
-        c = cell[order[position]]
-        if taken[c] < per_cell:
-            taken[c] += 1
-            if kept < count:
-                keep[position] = True
-            kept += 1
-    if kept < count:
-        for position in range(order.shape[0]):
-            if kept >= count:
-                break
-            c = cell[order[position]]
-            if not keep[position] and taken[c] >= per_cell:
-                keep[position] = True
-                kept += 1
-    return order[keep]
-
-
-def strongest_per_cell(cell: np.ndarray, response: np.ndarray, cells: int, per_cell: int,
-                       count: int, *, backend: str | None = None) -> np.ndarray:
-    """
-    Pick up to `count` points: each cell's strongest `per_cell`, then the strongest of the rest.
-
-    Points rank by response, larger first, equal responses by index (a
-    stable sort). Every cell keeps its first ``per_cell`` points in that
-    order; if more than `count` are kept, the first `count` of them stay;
-    if fewer, the strongest points not kept fill up to `count`.
-
-    Parameters
-    ----------
-    cell : ndarray, shape (N,), int64
-        Grid cell of each point, in ``0 .. cells - 1``.
-    response : ndarray, shape (N,), float64
-        Strengths; larger is better (no NaN).
-    cells, per_cell, count : int
-        Number of cells, points kept per cell, points kept in all.
-    backend : {'numba', 'numpy'}, optional
-        Implementation (default: numba where it imports).
-
-    Returns
-    -------
-    ndarray, shape (min(N, count),), int64
-        Indices of the chosen points, strongest first.
-
-    """
-    cell = np.ascontiguousarray(cell, dtype=np.int64)
-    response = np.ascontiguousarray(response, dtype=np.float64)
-    if backend_or_default(backend) == 'numpy' or numba is None:
-        return _strongest_numpy(cell, response, cells, per_cell, count)
-    return _strongest_compiled(cell, response, cells, per_cell, count)
 
 
 if numba is not None:
@@ -455,10 +482,9 @@ if numba is not None:
     _score_compiled = jit(_score, inline='always')
     _scores_compiled = jit(_scores_loop)
     _row_search_compiled = jit(_row_search_loop)
-    _strongest_compiled = jit(_strongest_loop)
 else:
     _hamming_compiled = _score_compiled = _scores_compiled = None
-    _row_search_compiled = _strongest_compiled = None
+    _row_search_compiled = None
 
 
 def warm_up() -> Dict[str, Any]:
@@ -472,8 +498,9 @@ def warm_up() -> Dict[str, Any]:
         (``backend``, ``seconds``, whether anything was compiled).
 
     """
-    return warm_up_kernels(_warm_up_calls, (_hamming_compiled, _scores_compiled,
-                                            _row_search_compiled, _strongest_compiled))
+    return warm_up_kernels(_warm_up_calls,
+                           (_hamming_compiled, _scores_compiled, _row_search_compiled)
+                           + census.compiled_kernels() + bucketing.compiled_kernels())
 
 
 def _warm_up_calls() -> None:
@@ -488,4 +515,5 @@ def _warm_up_calls() -> None:
     for image in (gray, read_only(gray)):
         correlation_scores(image, image, row, column, column, 2, 2, backend='numba')
         row_search(image, image, row, column, column - 4, column + 4, 2, 1, backend='numba')
+        census_descriptors(image, column, row, 3, 4, backend='numba')
     strongest_per_cell(np.zeros(2, dtype=np.int64), np.zeros(2), 1, 1, 2, backend='numba')

@@ -5,7 +5,8 @@ The row search of rectified horizontal pairs: left corners found along the right
 
 A rectified pair needs no invariance to rotation or scale, so no descriptor
 of the right image either: FAST corners of the left image only, the
-strongest per cell of a grid (:func:`~stereo_normal_ros.core.kernels.matching.strongest_per_cell`),
+strongest per cell of a grid
+(:func:`~stereo_normal_ros.core.kernels.bucketing.strongest_per_cell`),
 each one's patch (sampled every ``search_step_px``) correlated (zero-mean
 normalised cross-correlation) at every whole disparity of the range along
 the same row of the right image
@@ -22,9 +23,10 @@ For matching along other directions (and the tracks of more cameras) the
 corners carry a census descriptor: 62 bits, the 7 x 9 window's pixels
 against its centre.
 
-numpy and OpenCV's FAST; no ROS.
+numpy, OpenCV's FAST and the compiled kernels; no ROS.
 """
 
+import operator
 import time
 import types
 from typing import Any
@@ -32,7 +34,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from stereo_normal_ros.core.kernels.matching import row_search, strongest_per_cell
+from stereo_normal_ros.core.kernels.bucketing import strongest_per_cell
+from stereo_normal_ros.core.kernels.census import census_descriptors as census_kernel
+from stereo_normal_ros.core.kernels.matching import row_search
 from stereo_normal_ros.core.matching.config import MatcherConfig
 from stereo_normal_ros.core.matching.descriptors import Features, PairMatches
 
@@ -41,6 +45,7 @@ __all__ = ['CENSUS_SIZE', 'census_descriptors', 'detect_corners', 'match_along_r
 #: Rows and columns of the census window.
 CENSUS_SIZE = (7, 9)
 _CROSS_CHECK_PX = 1
+_RESPONSE = operator.attrgetter('response')
 
 
 class _Clock:
@@ -80,15 +85,7 @@ def census_descriptors(gray: np.ndarray, columns: np.ndarray, rows: np.ndarray) 
         62 bits (row by row, the centre left out) and 2 zero bits.
 
     """
-    half_v, half_u = CENSUS_SIZE[0] // 2, CENSUS_SIZE[1] // 2
-    dv, du = np.mgrid[-half_v:half_v + 1, -half_u:half_u + 1]
-    dv, du = dv.ravel(), du.ravel()
-    centre = dv.size // 2
-    dv, du = np.delete(dv, centre), np.delete(du, centre)
-    window = gray[rows[:, None] + dv, columns[:, None] + du]
-    bits = window > gray[rows, columns][:, None]
-    bits = np.pad(bits, ((0, 0), (0, 64 - bits.shape[1])))
-    return np.packbits(bits, axis=1)
+    return census_kernel(gray, columns, rows, CENSUS_SIZE[0] // 2, CENSUS_SIZE[1] // 2)
 
 
 def detect_corners(gray: np.ndarray, config: MatcherConfig, fast: Any,
@@ -118,8 +115,7 @@ def detect_corners(gray: np.ndarray, config: MatcherConfig, fast: Any,
     keypoints = fast.detect(gray, None)
     uv = cv2.KeyPoint_convert(keypoints).astype(np.float64).reshape(-1, 2) if keypoints \
         else np.empty((0, 2))
-    response = np.fromiter((k.response for k in keypoints), dtype=np.float64,
-                           count=len(keypoints))
+    response = np.fromiter(map(_RESPONSE, keypoints), dtype=np.float64, count=len(keypoints))
     clock.lap('detection')
     border = border_px(config)
     column = np.rint(uv[:, 0]).astype(np.int64)
