@@ -21,6 +21,9 @@ release in :meth:`NodeShell.release` and, optionally, what to do on
 - ``cleanup`` destroys every entity ``configure`` created and calls
   ``release``; ``shutdown`` does the same from any state, and
   :attr:`NodeShell.finalized` then tells the run loop to end.
+- ``~/change_state`` naming a transition id the current state does not have
+  is answered with success = false and a warning (rclpy would raise out of
+  the executor and end the process).
 - ``autostart`` (read-only, default true): :meth:`NodeShell.start`
   configures and activates at once, raising ValueError when configuring fails.
 
@@ -121,6 +124,7 @@ class NodeShell(LifecycleNodeMixin, Node):
         self._staged: tuple | None = None
         self._posted: collections.deque[Callable[[], object]] = collections.deque()
         LifecycleNodeMixin.__init__(self)
+        self._guard_change_state()
         self._diagnostics_pub = self.create_lifecycle_publisher(
             DiagnosticArray, '/diagnostics', 10,
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
@@ -291,6 +295,32 @@ class NodeShell(LifecycleNodeMixin, Node):
                 self.destroy_timer(entity)
             elif isinstance(entity, Client):
                 self.destroy_client(entity)
+
+    def _guard_change_state(self) -> None:
+        """
+        Refuse a ``~/change_state`` request for a transition id the state does not have.
+
+        rclpy answers an unknown label with success = false, but an id that
+        is not a transition of the current state (``{transition: {id: 2}}``,
+        cleanup, while unconfigured) raises from the service callback, out of
+        the executor: one bad request would end the process with a traceback.
+        Such a request is answered with success = false and a warning.
+        """
+        service = self._service_change_state
+        serve = service.callback
+
+        def guarded(request: Any, response: Any) -> Any:
+            transition = request.transition
+            if not transition.label:
+                available = {t[0]: t[1] for t in self._state_machine.available_transitions}
+                if transition.id not in available:
+                    offered = ', '.join(f'{i} {label}' for i, label in sorted(available.items()))
+                    self.reporter.warn(f'change_state refused: no transition id {transition.id} '
+                                       f'from {self.state} (its transitions: {offered})')
+                    response.success = False
+                    return response
+            return serve(request, response)
+        service.callback = guarded
 
     def inactive(self, response: Any, what: str) -> Any:
         """Fill a Trigger-like ``response``: ``what`` is refused while not active."""

@@ -7,6 +7,8 @@ import threading
 
 import cv2
 from lifecycle_harness import HANG_GUARD_S, LifecycleClient, NodeProcess
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
 import numpy as np
 from pipeline_harness import header, Pipeline, rig_parameters
 import pytest
@@ -295,23 +297,55 @@ def test_a_bad_matcher_parameter_fails_configure_and_a_good_one_then_succeeds(ca
 @pytest.mark.parametrize('state', ['unconfigured', 'inactive', 'active'])
 def test_shutdown_from_every_state_ends_the_process_with_code_0(module, node_name, state):
     node = NodeProcess(module, node_name)
-    lifecycle = node.lifecycle
-    assert lifecycle.state() == 'unconfigured'
-    for label in {'unconfigured': [], 'inactive': ['configure'],
-                  'active': ['configure', 'activate']}[state]:
-        assert lifecycle.change(label)
-    assert lifecycle.state() == state
     try:
-        replied = lifecycle.change('shutdown')
-    except AssertionError:
-        # The process ended before its answer reached us (a busy machine):
-        # its output below says whether it shut down.
-        replied = None
-    code, output = node.finish()
-    assert replied in (True, None)
+        lifecycle = node.lifecycle
+        assert lifecycle.state() == 'unconfigured', node.describe()
+        for label in {'unconfigured': [], 'inactive': ['configure'],
+                      'active': ['configure', 'activate']}[state]:
+            assert lifecycle.change(label), node.describe()
+        assert lifecycle.state() == state, node.describe()
+        try:
+            replied = lifecycle.change('shutdown')
+        except AssertionError:
+            # The node answers for a while after its shutdown, then its process
+            # ends by design: on a busy machine the answer may not reach us
+            # before. Its exit code and output below say whether it shut down.
+            replied = None
+        code, output = node.finish()
+    finally:
+        # Never left running: a node of the same name would answer the next test.
+        node.close()
+    assert replied in (True, None), output
     assert code == 0, output
-    assert f'shut down from {state}' in output
-    assert 'shutting down; counts' in output and 'Traceback' not in output
+    assert f'shut down from {state}' in output, output
+    assert 'shutting down; counts' in output and 'Traceback' not in output, output
+
+
+def test_a_transition_id_the_state_does_not_have_is_refused_and_the_node_lives_on():
+    node = NodeProcess('stereo_normal_ros.ros.triangulation_node', TRIANGULATION)
+    try:
+        lifecycle = node.lifecycle
+        assert lifecycle.state() == 'unconfigured', node.describe()
+        # cleanup and activate need a configured node; 99 is no transition at all.
+        for transition_id in (Transition.TRANSITION_CLEANUP, Transition.TRANSITION_ACTIVATE, 99):
+            response = lifecycle.request('change_state', ChangeState.Request(
+                transition=Transition(id=transition_id)))
+            assert response.success is False, node.describe()
+            assert lifecycle.state() == 'unconfigured', node.describe()
+        assert lifecycle.change('configure') and lifecycle.state() == 'inactive', \
+            node.describe()
+        try:
+            lifecycle.change('shutdown')
+        except AssertionError:
+            pass    # the process may end before the answer reaches us (see above)
+        code, output = node.finish()
+    finally:
+        node.close()
+    assert code == 0, output
+    assert 'change_state refused: no transition id 2 from unconfigured (its transitions: ' \
+        '1 configure, ' in output, output
+    assert 'change_state refused: no transition id 99 from unconfigured' in output, output
+    assert 'shut down from inactive' in output and 'Traceback' not in output, output
 
 
 def test_autostart_false_is_read_only_and_waits_unconfigured():
