@@ -22,8 +22,13 @@ rclpy is :mod:`stereo_normal_ros.tools.demo_session`, the plot
 It writes into the output folder a rosbag2 bag (mcap) of every input and
 output as recorded over DDS, a PNG plot (top and side view, truth and
 result) and the node's log, prints a summary and exits 0 when every check
-passes, 1 when one fails (saying which) or the node misbehaves. The node
-subprocess is always stopped (SIGINT, then killed after a timeout).
+passes, 1 when one fails (saying which) or the node misbehaves. Every step
+waits for what it needs (the node in the graph, its rig, its answers), as
+long as that takes, up to one deadline for the whole run: ``--timeout S``
+(default :data:`DEFAULT_TIMEOUT_S`). A step still waiting then fails the
+demo, saying which step and what it waited for. The node subprocess is
+always stopped (SIGINT, then killed if it has not exited within
+:data:`NODE_STOP_TIMEOUT_S`).
 
 Every rclpy process it starts stays on this machine, in a graph of its own:
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a free ``ROS_DOMAIN_ID``
@@ -49,7 +54,7 @@ from typing import Any, Union
 
 import numpy as np
 
-from stereo_normal_ros.tools.arguments import positive_int
+from stereo_normal_ros.tools.arguments import positive_float, positive_int
 from stereo_normal_ros.tools.demo_plot import plot
 from stereo_normal_ros.tools.demo_report import DemoError
 from stereo_normal_ros.tools.demo_session import DemoSession
@@ -65,10 +70,10 @@ PLOT_NAME = 'demo.png'
 LOG_NAME = 'node.log'
 PARAMS_NAME = 'node_params.yaml'
 
-#: The demo ends by itself within this many seconds, pass or fail.
-TIME_BUDGET_S = 55.0
-_NODE_START_TIMEOUT_S = 20.0
-_NODE_STOP_TIMEOUT_S = 5.0
+#: Every wait of the demo ends by this many seconds after its start (``--timeout``).
+DEFAULT_TIMEOUT_S = 120.0
+#: A node that has not exited this long after SIGINT is killed (a hang guard).
+NODE_STOP_TIMEOUT_S = 30.0
 
 
 def register(subparsers: Any) -> None:
@@ -85,6 +90,11 @@ def register(subparsers: Any) -> None:
     parser.add_argument('--pairs', type=positive_int, default=2000,
                         help='keypoint pairs per frame (default: 2000)')
     parser.add_argument('--seed', type=int, default=0, help='random seed (default: 0)')
+    parser.add_argument('--timeout', type=positive_float, default=DEFAULT_TIMEOUT_S,
+                        metavar='S',
+                        help='seconds from the start by which every step must have got what '
+                             'it waits for (the node up, its answers), else the demo fails '
+                             f'naming that step (default: {DEFAULT_TIMEOUT_S:g})')
     parser.add_argument('--real', action='store_true',
                         help='instead: the matcher and the triangulation node on a real '
                              'stereo pair with ground truth (Middlebury 2014 Motorcycle)')
@@ -131,8 +141,7 @@ def run(args: argparse.Namespace) -> int:
     session = None
     try:
         session = DemoSession(scene, args, bag_path, node_process, log_path, start=start,
-                              deadline=start + TIME_BUDGET_S, node_name=node_name,
-                              node_start_timeout_s=_NODE_START_TIMEOUT_S)
+                              timeout_s=args.timeout, node_name=node_name)
         failures = session.run()
     except DemoError as exc:
         print(f'demo FAILED: {exc}', file=sys.stderr, flush=True)
@@ -144,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
             if session is not None:
                 session.close()
         finally:
-            stopped = stop_process(node_process, _NODE_STOP_TIMEOUT_S)
+            stopped = stop_process(node_process, NODE_STOP_TIMEOUT_S)
     if stopped:
         failures.append(f'the node {stopped} (see {log_path})')
     plot(session, output / PLOT_NAME)

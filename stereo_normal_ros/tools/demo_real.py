@@ -9,7 +9,10 @@ this process publishes both cameras' calibration and the images, and checks
 the points against the ground-truth disparity. It prints a one-screen
 summary and writes ``real.png`` (the left image with the matched features
 coloured by depth; estimated against ground-truth depth), the parameter
-file and both nodes' logs. Exit code 0 when every check passes.
+file and both nodes' logs. Exit code 0 when every check passes. Like the
+synthetic demo, every step waits for what it needs up to one deadline,
+``--timeout`` seconds after the start; a step still waiting then fails the
+demo, naming the step and what it waited for.
 """
 
 import math
@@ -54,17 +57,23 @@ def run(args):
           flush=True)
     parameters = write_parameters(output / PARAMETERS_NAME, calibration,
                                   {'max_disparity_px': 80.0})
-    pipeline = Pipeline(parameters, output, camera_infos(calibration, width, height))
+    pipeline = Pipeline(parameters, output, camera_infos(calibration, width, height),
+                        deadline=start + args.timeout,
+                        deadline_note=f'demo --timeout {args.timeout:g}')
     failures = []
     try:
-        pipeline.wait_ready()
+        pipeline.step = 'starting the nodes'
+        pipeline.wait_ready(timeout_s=None)
         print(f'demo --real: matcher and triangulation node up after '
               f'{time.monotonic() - start:.1f} s', flush=True)
-        sent = pipeline.warm_up({'left': pair.left, 'right': pair.right}) + _FRAMES
+        pipeline.step = 'warming up (a first frame through both nodes)'
+        sent = pipeline.warm_up({'left': pair.left, 'right': pair.right},
+                                timeout_s=None) + _FRAMES
         latencies = []
         for frame in range(_FRAMES):
+            pipeline.step = f'frame {frame + 1} of {_FRAMES}'
             pairs_msg, points_msg, latency = pipeline.send(
-                {'left': pair.left, 'right': pair.right}, (frame + 1) * 10 ** 9)
+                {'left': pair.left, 'right': pair.right}, (frame + 1) * 10 ** 9, timeout_s=None)
             latencies.append(latency)
 
         def reported():
@@ -72,7 +81,9 @@ def run(args):
             counts = pipeline.diagnostics.get('stereo_keypoint_matcher', {})
             return int(counts.get('frames_published', '0')) + int(
                 counts.get('frames_skipped', '0')) >= sent
-        pipeline.spin_until(reported, 30.0, 'the matcher diagnostics')
+        pipeline.step = 'the matcher diagnostics'
+        pipeline.spin_until(reported, None, f'the matcher to report {sent} image sets matched '
+                            'or skipped (frames_published + frames_skipped on /diagnostics)')
         counts = pipeline.diagnostics['stereo_keypoint_matcher']
     except PipelineError as exc:
         print(f'demo FAILED: {exc}', flush=True)

@@ -12,9 +12,16 @@ part is :class:`~stereo_normal_ros.tools.demo_tracks.TrackSteps`; the
 command, the node subprocess and the summary are
 :mod:`stereo_normal_ros.tools.demo`. rclpy is imported only once a session
 opens (after the ROS environment is set).
+
+Every step waits for its condition (a node in the graph, a message, an
+answer) for as long as it takes, up to the demo's one deadline (``--timeout``
+after its start); a wait still open then raises
+:class:`~stereo_normal_ros.tools.demo_report.DemoError` naming the step and
+what it waited for.
 """
 
 import argparse
+from collections import Counter
 import json
 import os
 import pathlib
@@ -37,8 +44,6 @@ if TYPE_CHECKING:
 
 __all__ = ['DemoSession']
 
-_FRAME_TIMEOUT_S = 5.0
-_SERVICE_TIMEOUT_S = 15.0
 _CAMERA_INFO_PERIOD_S = 0.1
 _N_MARKS = 30
 _MARK_NOISE_PX = 0.03
@@ -75,18 +80,21 @@ class DemoSession:
         The node's log (quoted when it misbehaves).
     start : float
         ``time.monotonic()`` when the demo started.
-    deadline : float
-        ``time.monotonic()`` by which every wait ends.
+    timeout_s : float
+        Every wait ends by ``start + timeout_s`` (the demo's ``--timeout``).
     node_name : str
         The node's name in the graph (without the leading slash).
-    node_start_timeout_s : float
-        How long the node may take to join the graph and to get its rig.
+
+    Attributes
+    ----------
+    step : str
+        The step under way, for a failure message.
 
     """
 
     def __init__(self, scene: RoverScene, args: argparse.Namespace, bag_path: pathlib.Path,
                  node_process: subprocess.Popen, log_path: pathlib.Path, *, start: float,
-                 deadline: float, node_name: str, node_start_timeout_s: float) -> None:
+                 timeout_s: float, node_name: str) -> None:
         self.scene = scene
         self.node_name = node_name
         self.client_name = f'stereo_normal_demo_{os.getpid()}_{secrets.token_hex(3)}'
@@ -95,8 +103,11 @@ class DemoSession:
         self.process = node_process
         self.log_path = log_path
         self.start = start
-        self.deadline = deadline
-        self.node_start_timeout_s = node_start_timeout_s
+        self.timeout_s = timeout_s
+        self.deadline = start + timeout_s
+        self.step = 'starting'
+        # Messages this session published or received, per topic (the bag must hold them).
+        self.traffic: Counter = Counter()
         self.rng = np.random.default_rng(args.seed + 1)
         # rclpy's context, node and executor and the recorder, once opened.
         self.context: Any = None
@@ -164,6 +175,7 @@ class DemoSession:
     # -- plumbing ----------------------------------------------------------
 
     def _on_points(self, msg):
+        self.traffic['/points'] += 1
         self.points[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = msg
 
     def _on_diagnostics(self, msg):
@@ -191,21 +203,35 @@ class DemoSession:
             raise DemoError(f'the node exited with code {code}; its log '
                             f'({self.log_path}) ends with:\n{log_tail(self.log_path, 15)}')
 
-    def spin_until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
-        """Spin until `predicate()` holds; raise DemoError naming `what` on timeout."""
-        end = min(time.monotonic() + timeout_s, self.deadline)
+    def spin_until(self, predicate: Callable[[], bool], what: str) -> None:
+        """Spin until `predicate()` holds; at the deadline raise DemoError (the step, `what`)."""
         while not predicate():
             self._check_node_alive()
-            remaining = end - time.monotonic()
+            remaining = self.deadline - time.monotonic()
             if remaining <= 0.0:
-                raise DemoError(f'timed out waiting for {what}; the node log '
-                                f'({self.log_path}) ends with:\n{log_tail(self.log_path, 15)}')
+                elapsed = time.monotonic() - self.start
+                raise DemoError(
+                    f'{self.step}: timed out waiting for {what} ({elapsed:.1f} s after the '
+                    f'start; demo --timeout {self.timeout_s:g}); the node log '
+                    f'({self.log_path}) ends with:\n{log_tail(self.log_path, 15)}')
             self.executor.spin_once(timeout_sec=min(0.05, remaining))
 
-    def _spin_for(self, seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
+    def publish(self, publisher: Any, topic: str, msg: Any) -> None:
+        """Publish `msg` on `topic` with `publisher`, counted for the bag check."""
+        publisher.publish(msg)
+        self.traffic[topic] += 1
+
+    def _wait_for_recorder(self):
+        """Wait until the bag holds every message this session published or received."""
+        # Camera info goes on being published: at least one of each.
+        expected = dict(self.traffic, **dict.fromkeys(self.info_topics.values(), 1))
+
+        def recorded():
+            return all(self.recorder.counts.get(topic, 0) >= count
+                       for topic, count in expected.items())
+        counts = ', '.join(f'{topic} {count}' for topic, count in sorted(expected.items()))
+        self.spin_until(recorded, f'the recorder to take every message sent and received '
+                                  f'({counts})')
 
     def close(self) -> None:
         """Finish the bag and shut our rclpy context down (whatever was opened)."""
@@ -226,7 +252,8 @@ class DemoSession:
         failures += self.tracks.drift_monitor()
         failures += self._correct_principal_points()
         failures += self.tracks.three_views(self.results)
-        self._spin_for(0.2)     # let the recorder take the last messages
+        self.step = 'finishing the bag'
+        self._wait_for_recorder()
         return failures
 
     def _graph_nodes(self):
@@ -248,12 +275,12 @@ class DemoSession:
                             'its own')
 
     def _wait_for_node(self):
+        self.step = 'starting the node'
         self.spin_until(lambda: f'/{self.node_name}' in self._graph_nodes(),
-                        self.node_start_timeout_s, f'the node /{self.node_name} to join the graph')
+                        f'the node /{self.node_name} to join the graph')
         self._check_graph('before the first message')
         self.node.create_timer(_CAMERA_INFO_PERIOD_S, self._publish_camera_info)
         self.spin_until(lambda: self.diagnostics.get('rig_ready') == 'true',
-                        self.node_start_timeout_s,
                         f'the node to report rig_ready = true on /diagnostics (last: '
                         f'{self.diagnostics.get("rig_ready", "no diagnostics")})')
 
@@ -266,7 +293,7 @@ class DemoSession:
                     and self.tracks.matched()
                     and self.recorder.matched_topic_count() == len(self.recorder.counts))
 
-        self.spin_until(matched, 5.0, 'the node to subscribe keypoint_pairs and '
+        self.spin_until(matched, 'the node to subscribe keypoint_pairs and '
                         'reference_observations and publish points')
         print(f'demo: node up (rig_ready) after {time.monotonic() - self.start:.1f} s',
               flush=True)
@@ -283,13 +310,13 @@ class DemoSession:
         print(f'{"frame":>5} {"points":>7} {"valid":>7} {"median err":>11} {"p95 err":>9} '
               f'{"noise model":>11} {"wrong rejected":>15}', flush=True)
         for index in range(self.args.frames):
+            self.step = f'triangulating frame {index + 1} of {self.args.frames}'
             frame = simulate_frame(scene, self.rng, self.args.pairs)
             header = self.header()
             msg = keypoint_pairs_message(frame, header, frame_id=optical_frame(left))
             key = (header.stamp.sec, header.stamp.nanosec)
-            self.pairs_pub.publish(msg)
-            self.spin_until(lambda: key in self.points, _FRAME_TIMEOUT_S,
-                            f'points of frame {index + 1}')
+            self.publish(self.pairs_pub, '/keypoint_pairs', msg)
+            self.spin_until(lambda: key in self.points, f'points of frame {index + 1}')
             out = self.points.pop(key)
             if out.width * out.height != len(frame):
                 raise DemoError(f'frame {index + 1}: {len(frame)} pairs in, '
@@ -399,19 +426,20 @@ class DemoSession:
         from stereo_normal_ros.tools.scene_messages import reference_observations_message
 
         scene = self.scene
+        self.step = 'principal-point correction'
         marks = simulate_reference_marks(scene, self.rng, _N_MARKS, noise_px=_MARK_NOISE_PX)
         before = _int(self.diagnostics.get('observations_stored'))
-        self.marks_pub.publish(reference_observations_message(marks, self.header()))
+        self.publish(self.marks_pub, '/reference_observations',
+                     reference_observations_message(marks, self.header()))
         self.spin_until(
             lambda: _int(self.diagnostics.get('observations_stored')) >= before + len(marks),
-            5.0, f'the node to store the {len(marks)} reference observations '
-                 f'(diagnostics observations_stored)')
-        self.spin_until(lambda: self.correct_client.service_is_ready(), 5.0,
+            f'the node to store the {len(marks)} reference observations '
+            f'(diagnostics observations_stored)')
+        self.spin_until(lambda: self.correct_client.service_is_ready(),
                         'the correct_principal_points service')
         self._check_own_service()
         future = self.correct_client.call_async(Trigger.Request())
-        self.spin_until(future.done, _SERVICE_TIMEOUT_S,
-                        'the answer of correct_principal_points')
+        self.spin_until(future.done, 'the answer of correct_principal_points')
         response = future.result()
         if response is None:
             raise DemoError(f'correct_principal_points failed: {future.exception()}')
@@ -469,9 +497,9 @@ class DemoSession:
                  for name in self.scene.camera_names]
         client = self.node.create_client(GetParameters, f'/{self.node_name}/get_parameters')
         try:
-            self.spin_until(client.service_is_ready, 5.0, 'the node get_parameters service')
+            self.spin_until(client.service_is_ready, 'the node get_parameters service')
             future = client.call_async(GetParameters.Request(names=names))
-            self.spin_until(future.done, 5.0, 'the node parameters')
+            self.spin_until(future.done, 'the node parameters')
         finally:
             self.node.destroy_client(client)
         values = future.result().values if future.result() is not None else []

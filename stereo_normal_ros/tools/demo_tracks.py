@@ -14,6 +14,7 @@ spinning).
 """
 
 import argparse
+from collections import Counter
 from typing import Any, Callable, Dict, List, Mapping, Protocol, Sequence, Tuple
 from typing import TYPE_CHECKING
 
@@ -34,7 +35,6 @@ _TRACK_FIELDS = ('x', 'y', 'z', 'views', 'residual_px')
 # The drift monitor must find the injected offsets, modulo the gauge, this
 # close; three views must beat the pair's median error on the same features.
 _DRIFT_TOLERANCE_PX = 0.2
-_DIAGNOSTICS_TIMEOUT_S = 5.0
 
 
 class TrackSession(Protocol):
@@ -46,12 +46,17 @@ class TrackSession(Protocol):
     diagnostics: Dict[str, str]
     diagnostics_status: Any
     diagnostics_count: int
+    step: str
+    traffic: Counter
 
     def header(self) -> 'Header':
         """Return a header stamped now, with no frame."""
 
-    def spin_until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
-        """Spin until `predicate()` holds; raise DemoError naming `what` on timeout."""
+    def spin_until(self, predicate: Callable[[], bool], what: str) -> None:
+        """Spin until `predicate()` holds; at the demo's deadline raise DemoError naming `what`."""
+
+    def publish(self, publisher: Any, topic: str, msg: Any) -> None:
+        """Publish `msg` on `topic`, counted for the bag check."""
 
 
 class TrackSteps:
@@ -93,6 +98,7 @@ class TrackSteps:
                 and self.subscription.get_publisher_count() >= 1)
 
     def _on_points(self, msg):
+        self.session.traffic['/track_points'] += 1
         self.outputs[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = msg
 
     def _triangulate(self, tracks, what):
@@ -101,8 +107,9 @@ class TrackSteps:
         session = self.session
         header = session.header()
         key = (header.stamp.sec, header.stamp.nanosec)
-        self.publisher.publish(keypoint_tracks_message(tracks, header))
-        session.spin_until(lambda: key in self.outputs, 5.0, f'track_points of {what}')
+        session.publish(self.publisher, '/keypoint_tracks',
+                        keypoint_tracks_message(tracks, header))
+        session.spin_until(lambda: key in self.outputs, f'track_points of {what}')
         columns = read_points(self.outputs.pop(key), _TRACK_FIELDS)
         if columns.shape[0] != len(tracks):
             raise DemoError(f'{what}: {len(tracks)} tracks in, {columns.shape[0]} points out')
@@ -121,10 +128,11 @@ class TrackSteps:
         """Read the drift monitor after the frames; print it; return failures."""
         from diagnostic_msgs.msg import DiagnosticStatus
         session = self.session
+        session.step = 'drift monitor'
         scene = session.scene
         seen = session.diagnostics_count
         # The next status is published after the node has taken every frame.
-        session.spin_until(lambda: session.diagnostics_count > seen, _DIAGNOSTICS_TIMEOUT_S,
+        session.spin_until(lambda: session.diagnostics_count > seen,
                            'a /diagnostics status after the frames of tracks')
         status, values = session.diagnostics_status, session.diagnostics
         offsets, errors = {}, {}
@@ -166,6 +174,7 @@ class TrackSteps:
 
     def three_views(self, results: Sequence[Mapping[str, Any]]) -> List[str]:
         """Triangulate the frames' tracks again, compare with the pair; return failures."""
+        self.session.step = 'three views after the correction'
         again = [self._triangulate(tracks, f'frame {index + 1} after the correction')
                  for index, tracks in enumerate(self.frames)]
         truth = np.concatenate([tracks.points_base_m for tracks in self.frames])

@@ -28,7 +28,11 @@ PIPELINE_NAME = 'stereo_pipeline'
 _MODULES = {MATCHER_NAME: 'stereo_normal_ros.ros.matcher_node',
             TRIANGULATION_NAME: 'stereo_normal_ros.ros.triangulation_node'}
 _SINGLE_PROCESS_MODULES = {PIPELINE_NAME: 'stereo_normal_ros.ros.pipeline_node'}
-_STOP_TIMEOUT_S = 5.0
+# A node that has not exited this long after SIGINT is killed (a hang guard).
+_STOP_TIMEOUT_S = 30.0
+# Warming up, a frame is sent again after this long without points, then
+# after twice as long, and so on (re-sending only; never a verdict).
+_WARM_UP_RESEND_S = 2.0
 
 
 class PipelineError(Exception):
@@ -88,12 +92,20 @@ class Pipeline:
     Both nodes as subprocesses and a client node talking to them.
 
     ``single_process``: both nodes in one subprocess (``stereo_pipeline_node``)
-    instead of one each.
+    instead of one each. ``deadline`` (``time.monotonic()``), when given,
+    ends every wait, with or without a timeout of its own; ``deadline_note``
+    says what it is in the error (``'demo --timeout 120'``). ``step``, when
+    set, names the step under way in the error.
     """
 
-    def __init__(self, parameters_file, log_folder, infos, single_process=False):
+    def __init__(self, parameters_file, log_folder, infos, single_process=False, *,
+                 deadline=None, deadline_note='the deadline'):
         self.processes = {}
         self.logs = {}
+        self.deadline = deadline
+        self.deadline_note = deadline_note
+        self.step = ''
+        self.started = time.monotonic()
         self.context = self.node = self.executor = None
         try:
             self._start(parameters_file, log_folder, infos,
@@ -166,12 +178,25 @@ class Pipeline:
                          for name, path in self.logs.items())
 
     def spin_until(self, predicate, timeout_s, what):
-        """Spin until `predicate()`; raise PipelineError naming `what` on timeout."""
-        end = time.monotonic() + timeout_s
+        """
+        Spin until `predicate()`; raise PipelineError naming `what` on timeout.
+
+        ``timeout_s`` None: until the pipeline's deadline only.
+        """
+        start = time.monotonic()
+        end = start + timeout_s if timeout_s is not None else float('inf')
+        by_deadline = self.deadline is not None and self.deadline < end
+        end = min(end, self.deadline) if self.deadline is not None else end
+        if end == float('inf'):
+            raise ValueError('spin_until needs a timeout or the pipeline a deadline')
         while not predicate():
             self._check_alive()
             if time.monotonic() > end:
-                raise PipelineError(f'timed out after {timeout_s:g} s waiting for {what}; '
+                step = f'{self.step}: ' if self.step else ''
+                limit = (f'{time.monotonic() - self.started:.1f} s after the start; '
+                         f'{self.deadline_note}' if by_deadline else
+                         f'after {time.monotonic() - start:.1f} s')
+                raise PipelineError(f'{step}timed out waiting for {what} ({limit}); '
                                     f"the nodes' logs end with:\n{self.log_tails()}")
             self.executor.spin_once(timeout_sec=0.01)
 
@@ -185,33 +210,39 @@ class Pipeline:
                         and all(s.get_publisher_count() >= 1 for s in self.subs),
                         timeout_s, 'the matcher to subscribe the images')
 
-    def warm_up(self, images, tries=10, timeout_s=3.0):
+    def warm_up(self, images, timeout_s=30.0):
         """
         Send frames until one comes back as points; return how many were sent.
 
         The matcher's ``keypoint_pairs`` publisher may not be matched with the
         triangulation node yet when the images first arrive (discovery runs in
-        the background): those first pairs are not received by anyone.
+        the background): those first pairs are not received by anyone. So a
+        frame is sent again after a while without points (then after twice as
+        long, and so on), and the first frame of any back ends the warm-up;
+        ``timeout_s`` (None: the deadline only) bounds it all. The stamps are
+        1, 2, ... ns.
         """
-        for attempt in range(1, tries + 1):
-            try:
-                self.send(images, attempt, timeout_s)
-            except PipelineError:
-                if attempt == tries:
-                    raise
-                continue
-            return attempt
-        return tries
+        end = time.monotonic() + timeout_s if timeout_s is not None else None
+        sent = []
+        resend = _WARM_UP_RESEND_S
 
-    def send(self, images, stamp_ns, timeout_s=10.0):
-        """
-        Publish one frame of image messages; return (pairs, points, latency_s).
+        def back():
+            return any(key in self.received['/points'] for key in sent)
+        while not back():
+            sent.append(self._publish_images(images, len(sent) + 1)[0])
+            resend_at = time.monotonic() + resend
+            self.spin_until(lambda: back() or time.monotonic() >= resend_at,
+                            None if end is None else max(0.0, end - time.monotonic()),
+                            f'the points of any of the {len(sent)} frames sent to warm up')
+            resend *= 2.0
+        for key in sent:
+            for topic in self.received:
+                self.received[topic].pop(key, None)
+                self.arrival[topic].pop(key, None)
+        return len(sent)
 
-        ``images`` maps cameras to arrays (rgb8 or mono8) or Image messages
-        (their stamps are set here). The latency runs from the first publish
-        to the arrival of ``points``; `last_pairs_latency_s` keeps the time to
-        the arrival of ``keypoint_pairs``.
-        """
+    def _publish_images(self, images, stamp_ns):
+        """Publish one frame of image messages stamped ``stamp_ns``; return (key, time)."""
         from stereo_normal_ros.ros.images import array_to_image
         key = divmod(int(stamp_ns), 10 ** 9)
         messages = {}
@@ -224,6 +255,19 @@ class Pipeline:
         started = time.perf_counter()
         for name, msg in messages.items():
             self.image_pubs[name].publish(msg)
+        return key, started
+
+    def send(self, images, stamp_ns, timeout_s=10.0):
+        """
+        Publish one frame of image messages; return (pairs, points, latency_s).
+
+        ``images`` maps cameras to arrays (rgb8 or mono8) or Image messages
+        (their stamps are set here). The latency runs from the first publish
+        to the arrival of ``points``; `last_pairs_latency_s` keeps the time to
+        the arrival of ``keypoint_pairs``. ``timeout_s`` None: until the
+        pipeline's deadline.
+        """
+        key, started = self._publish_images(images, stamp_ns)
         self.spin_until(lambda: key in self.received['/points'], timeout_s,
                         f'the points of the frame stamped {key[0]}.{key[1]:09d}')
         self.spin_until(lambda: key in self.received['/keypoint_pairs'], timeout_s,

@@ -29,10 +29,13 @@ def _environment():
     return environment
 
 
-def _run_demo(cwd, *arguments, timeout=HANG_GUARD_S, env=None):
-    return subprocess.run([sys.executable, '-m', 'stereo_normal_ros', 'demo', *arguments],
+def _run_demo(cwd, *arguments, env=None):
+    # The demo's own deadline is the hang guard; the subprocess's is only a
+    # second line (the demo stops its node after its deadline).
+    return subprocess.run([sys.executable, '-m', 'stereo_normal_ros', 'demo', *arguments,
+                           '--timeout', str(HANG_GUARD_S)],
                           cwd=cwd, env=env or _environment(), capture_output=True, text=True,
-                          timeout=timeout)
+                          timeout=2 * HANG_GUARD_S)
 
 
 def test_demo_runs_end_to_end_and_writes_bag_and_plot(tmp_path):
@@ -87,6 +90,27 @@ def test_demo_rejects_a_bad_frame_count(tmp_path):
     assert not (tmp_path / demo.DEFAULT_OUTPUT).exists()
 
 
+@pytest.mark.parametrize('timeout', ['0', '-3', 'soon', 'inf'])
+def test_demo_rejects_a_bad_timeout(tmp_path, timeout):
+    result = subprocess.run([sys.executable, '-m', 'stereo_normal_ros', 'demo', '--timeout',
+                             timeout], cwd=tmp_path, env=_environment(), capture_output=True,
+                            text=True, timeout=HANG_GUARD_S)
+    assert result.returncode == 2
+    assert f'--timeout: must be a number > 0, got {timeout!r}' in result.stderr
+    assert 'Traceback' not in result.stderr
+    assert not (tmp_path / demo.DEFAULT_OUTPUT).exists()
+
+
+def test_demo_help_documents_the_timeout():
+    result = subprocess.run([sys.executable, '-m', 'stereo_normal_ros', 'demo', '--help'],
+                            env=_environment(), capture_output=True, text=True,
+                            timeout=HANG_GUARD_S)
+    assert result.returncode == 0
+    text = ' '.join(result.stdout.split())
+    assert '--timeout S' in text
+    assert f'(default: {demo.DEFAULT_TIMEOUT_S:g})' in text
+
+
 def _fake_node(monkeypatch, code):
     """Make the demo start `code` instead of the node; return the started processes."""
     started = []
@@ -101,8 +125,8 @@ def _fake_node(monkeypatch, code):
     return started
 
 
-def _args(output):
-    return argparse.Namespace(output=output, frames=1, pairs=100, seed=0)
+def _args(output, timeout=HANG_GUARD_S):
+    return argparse.Namespace(output=output, frames=1, pairs=100, seed=0, timeout=timeout)
 
 
 def test_demo_fails_clearly_when_the_node_exits(tmp_path, monkeypatch, capsys):
@@ -116,11 +140,15 @@ def test_demo_fails_clearly_when_the_node_exits(tmp_path, monkeypatch, capsys):
 
 def test_demo_stops_a_node_that_never_gets_ready(tmp_path, monkeypatch, capsys):
     started = _fake_node(monkeypatch, 'import time\nwhile True: time.sleep(0.1)')
-    monkeypatch.setattr(demo, '_NODE_START_TIMEOUT_S', 1.5)
-    assert demo.run(_args(tmp_path / 'out')) == 1
-    err = capsys.readouterr().err
-    assert 'demo FAILED: timed out waiting for the node /stereo_normal_triangulation_demo_' \
-        in err and 'to join the graph' in err
+    # A node that never joins the graph: the demo's deadline ends the wait.
+    assert demo.run(_args(tmp_path / 'out', timeout=1.5)) == 1
+    captured = capsys.readouterr()
+    err = captured.err
+    assert 'demo FAILED: starting the node: timed out waiting for the node ' \
+        '/stereo_normal_triangulation_demo_' in err
+    assert 'to join the graph (' in err and 's after the start; demo --timeout 1.5)' in err
+    assert 'Traceback' not in err
+    assert 'summary: FAILED after ' in captured.out
     assert started[0].poll() is not None, 'the node subprocess was left running'
 
 
@@ -133,9 +161,10 @@ def test_demo_refuses_to_replace_a_folder_that_is_not_a_bag(tmp_path):
 def test_demo_real_runs_the_pipeline_on_the_real_pair(tmp_path):
     output = tmp_path / 'real'
     result = subprocess.run(
-        [sys.executable, '-m', 'stereo_normal_ros', 'demo', '--real', '--output', str(output)],
+        [sys.executable, '-m', 'stereo_normal_ros', 'demo', '--real', '--output', str(output),
+         '--timeout', str(HANG_GUARD_S)],
         cwd=tmp_path, env=_environment(), capture_output=True, text=True,
-        timeout=HANG_GUARD_S)
+        timeout=2 * HANG_GUARD_S)
     text = result.stdout + result.stderr
     assert result.returncode == 0, text
     assert 'Traceback' not in text
