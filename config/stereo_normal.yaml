@@ -77,3 +77,6 @@ stereo_keypoint_matcher:
     #   /right/image_rect:
     #     subscription:
     #       reliability: best_effort
+    # The pair's camera info against the rig: WARN on /diagnostics beyond these.
+    focal_length_tolerance: 0.001           # relative fx mismatch of the pair
+    baseline_tolerance_m: 0.005             # camera-info baseline vs centres, m

@@ -19,7 +19,9 @@ the triangulating pair along its epipolar lines
 (:mod:`stereo_normal_ros.core.matching`) and, with three or more cameras,
 the pair's first camera against each other one; it hands the clouds to the
 ``publish`` callables the node gave and reports its counters for
-``/diagnostics``.
+``/diagnostics``. Camera info of the pair that disagrees with the rig (its
+focal lengths, its baseline: :mod:`stereo_normal_ros.ros.rig_agreement`, the
+triangulation node's check) turns the status WARN, with both values.
 """
 
 from concurrent.futures import ThreadPoolExecutor
@@ -42,6 +44,7 @@ from stereo_normal_ros.ros.pointcloud import KEYPOINT_PAIR_FIELDS, make_point_cl
 from stereo_normal_ros.ros.rectification import Rectifier
 from stereo_normal_ros.ros.reporting import (
     Arrivals, DiagnosticReport, OK, Progress, Reporter, silence_text, WARN)
+from stereo_normal_ros.ros.rig_agreement import camera_info_disagreements
 from stereo_normal_ros.ros.stream_stats import StreamStats
 from stereo_normal_ros.ros.synchronizer import ApproximateTimeSynchronizer, ExactTimeSynchronizer
 
@@ -121,6 +124,8 @@ class FrameMatcher:
         self.closing = False
         self._last: dict = {}
         self.principal_points: dict[str, Any] = dict.fromkeys(self._names)
+        self.models: dict[str, Any] = dict.fromkeys(self._names)
+        self.rig_warnings: tuple = ()
         self.rectifiers = {camera: Rectifier() for camera in self._names} \
             if config.rectify else {}
         self._reader = ImageReader()
@@ -164,6 +169,22 @@ class FrameMatcher:
             self._pair_waiting = {}
         self._matchers = {camera: StereoMatcher(config.matcher) for camera in self._names}
         self._track_settings = track_settings(config)
+        self._check_rig()
+
+    def _check_rig(self) -> None:
+        """Compare the pair's camera info with the rig; log what changed (WARN while it holds)."""
+        pair = tuple(self.config.triangulation_pair)
+        left_model, right_model = (self.models.get(camera) for camera in pair)
+        warnings = () if left_model is None or right_model is None else \
+            camera_info_disagreements(pair, left_model, right_model, self.config.pair_baseline_m,
+                                      self.config.focal_length_tolerance,
+                                      self.config.baseline_tolerance_m)
+        if warnings != self.rig_warnings:
+            for text in warnings:
+                self._reporter.warn(text)
+            if not warnings:
+                self._reporter.info(f'camera info of {" and ".join(pair)} agrees with the rig')
+        self.rig_warnings = warnings
 
     def add_pairs_consumer(self, consume: Callable[[object], None]) -> None:
         """
@@ -209,6 +230,8 @@ class FrameMatcher:
                                           f'dropped {camera}/camera_info: {exc}')
             return
         self.principal_points[camera] = model.principal_point_px
+        self.models[camera] = model
+        self._check_rig()
 
     def on_image(self, msg: Any, camera: str) -> None:
         """
@@ -426,7 +449,7 @@ class FrameMatcher:
         values.update(self.stream.take())
         window = self._progress.update(counts, 'images_received', 'frames_published',
                                        ('frames_without_matches',))
-        problems = self._problems(window, quiet_s)
+        problems = list(self.rig_warnings) + self._problems(window, quiet_s)
         if problems:
             message = '; '.join(problems) + '; ' + message
         for camera, stamp in self.arrivals.last_stamp_s.items():

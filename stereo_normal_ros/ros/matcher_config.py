@@ -7,9 +7,12 @@ Pure Python and numpy (no rclpy). :data:`PARAMETERS` describes every
 parameter the node declares. The rig parameters (``camera_names``,
 ``triangulation_pair``, ``cameras.{camera}.position``, ``optical_axis``,
 ``image_x_axis``, ``normal_tolerance``) are the triangulation node's
-(:data:`stereo_normal_ros.ros.rig_config.RIG_PARAMETERS`); the matcher
-settings are the fields of :class:`stereo_normal_ros.core.matching.MatcherConfig`,
-with its defaults and ranges.
+(:data:`stereo_normal_ros.ros.rig_config.RIG_PARAMETERS`), and so are
+``focal_length_tolerance`` and ``baseline_tolerance_m``
+(:data:`stereo_normal_ros.ros.rig_agreement.TOLERANCE_PARAMETERS`: how far
+the pair's camera info may disagree with the rig before the status is
+WARN); the matcher settings are the fields of
+:class:`stereo_normal_ros.core.matching.MatcherConfig`, with its defaults and ranges.
 """
 
 from dataclasses import dataclass, fields
@@ -21,6 +24,7 @@ import numpy as np
 from stereo_normal_ros.core.geometry import NormalStereoRig
 from stereo_normal_ros.core.matching import DETECTORS, MatcherConfig
 from stereo_normal_ros.ros.parameter_spec import check_ranges, ParameterSpec
+from stereo_normal_ros.ros.rig_agreement import TOLERANCE_PARAMETERS
 from stereo_normal_ros.ros.rig_config import AUTOSTART, rig_cameras, RIG_PARAMETERS
 
 __all__ = ['IMAGE_TRANSPORTS', 'MATCHER_SETTINGS', 'MatcherNodeConfig', 'NODE_NAME',
@@ -71,7 +75,7 @@ _SETTINGS = {
 }
 _KIND = {bool: 'bool', int: 'integer', float: 'double', str: 'string'}
 _DEFAULTS = MatcherConfig()
-_RIG = {spec.name: spec for spec in RIG_PARAMETERS}
+_RIG = {spec.name: spec for spec in RIG_PARAMETERS + TOLERANCE_PARAMETERS}
 
 #: Every parameter of the matcher node, in declaration order (the
 #: per-camera ``cameras.{camera}.position`` last).
@@ -81,6 +85,8 @@ PARAMETERS = (
     _RIG['optical_axis'],
     _RIG['image_x_axis'],
     _RIG['normal_tolerance'],
+    _RIG['focal_length_tolerance'],
+    _RIG['baseline_tolerance_m'],
     ParameterSpec('mono16_bit_depth', 'integer', 16,
                   'significant bits of mono16 images (scaled to 8 bits for detection)', 9, 16),
     ParameterSpec('image_transport', 'string', 'raw',
@@ -161,6 +167,11 @@ class MatcherNodeConfig:
         Whether raw images are rectified with the camera info.
     sync_tolerance_s : float
         0: exact stamps; above: approximate pairing within it.
+    pair_baseline_m : float
+        Distance of the pair's configured centres, m.
+    focal_length_tolerance, baseline_tolerance_m : float
+        How far the pair's camera info may disagree with the rig before the
+        status is WARN (:mod:`stereo_normal_ros.ros.rig_agreement`).
 
     """
 
@@ -173,6 +184,9 @@ class MatcherNodeConfig:
     image_transport: str = 'raw'
     rectify: bool = False
     sync_tolerance_s: float = 0.0
+    pair_baseline_m: float = math.nan
+    focal_length_tolerance: float = _RIG['focal_length_tolerance'].default
+    baseline_tolerance_m: float = _RIG['baseline_tolerance_m'].default
 
 
 def matcher_config_from_parameters(values: Mapping[str, Any]) -> MatcherNodeConfig:
@@ -248,7 +262,10 @@ def matcher_config_from_parameters(values: Mapping[str, Any]) -> MatcherNodeConf
         pair_direction=pair_direction, track_lines=tuple(tracks),
         mono16_bit_depth=int(depth), image_transport=transport,
         rectify=bool(values.get('rectify') or False),
-        sync_tolerance_s=float(values.get('sync_tolerance_s') or 0.0))
+        sync_tolerance_s=float(values.get('sync_tolerance_s') or 0.0),
+        pair_baseline_m=float(pair_baseline),
+        **{spec.name: float(spec.default if values.get(spec.name) is None else values[spec.name])
+           for spec in TOLERANCE_PARAMETERS})
 
 
 def image_topic(camera: str, config: MatcherNodeConfig) -> str:

@@ -37,6 +37,7 @@ from stereo_normal_ros.ros.parameter_spec import check_ranges
 from stereo_normal_ros.ros.pointcloud import (
     CloudFormatError, PointCloudWriter, read_reference_observations)
 from stereo_normal_ros.ros.reporting import Reporter
+from stereo_normal_ros.ros.rig_agreement import focal_length_disagreement
 from stereo_normal_ros.ros.triangulation_config import NodeConfig, PARAMETERS, principal_point
 
 __all__ = [
@@ -166,12 +167,10 @@ def build_track_geometry(config: NodeConfig, models: Mapping[str, Any]) -> Track
         raise ValueError('waiting for camera info of ' + ' and '.join(missing))
     focal = np.array([models[name].focal_length_px for name in names])
     low, high = int(np.argmin(focal)), int(np.argmax(focal))
-    mismatch = (focal[high] - focal[low]) / focal[high]
-    if mismatch > config.focal_length_tolerance:
-        raise ValueError(
-            f'not a normal rig: focal lengths differ, {names[low]} fx = {focal[low]:g} px, '
-            f'{names[high]} fx = {focal[high]:g} px (relative difference {mismatch:.3g} > '
-            f'focal_length_tolerance {config.focal_length_tolerance:g})')
+    disagreement = focal_length_disagreement((names[low], names[high]), focal[low],
+                                             focal[high], config.focal_length_tolerance)
+    if disagreement:
+        raise ValueError(f'not a normal rig: {disagreement}')
     rig = NormalRig.from_geometry(
         [config.positions[name] for name in names], config.optical_axis,
         config.image_x_axis, float(focal.mean()), camera_names=names,

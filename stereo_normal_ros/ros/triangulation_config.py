@@ -22,6 +22,8 @@ from stereo_normal_ros.core.geometry import NormalStereoRig
 from stereo_normal_ros.core.kernels import SignedPairKernel
 from stereo_normal_ros.core.kernels.runtime import float32_limit
 from stereo_normal_ros.ros.parameter_spec import check_ranges, ParameterSpec
+from stereo_normal_ros.ros.rig_agreement import (
+    baseline_disagreement, focal_length_disagreement, TOLERANCE_PARAMETERS)
 from stereo_normal_ros.ros.rig_config import AUTOSTART, frozen_vector, rig_cameras, RIG_PARAMETERS
 
 if TYPE_CHECKING:     # a hint only: camera_model loads sensor_msgs
@@ -33,7 +35,7 @@ __all__ = ['NODE_NAME', 'NodeConfig', 'PARAMETERS', 'PairGeometry', 'build_pair'
 NODE_NAME = 'stereo_normal_triangulation'
 
 _S = ParameterSpec
-_RIG = {spec.name: spec for spec in RIG_PARAMETERS}
+_RIG = {spec.name: spec for spec in RIG_PARAMETERS + TOLERANCE_PARAMETERS}
 
 #: Every parameter of the triangulation node, in declaration order (the
 #: per-camera ones, ``cameras.{camera}.*``, after the others).
@@ -62,11 +64,8 @@ PARAMETERS = (
        'info (width x height) are invalid, px', 0.0, 1e9),
     _S('drop_invalid', 'bool', False,
        'true: leave invalid pairs out of points; false: publish them with x, y, z = NaN'),
-    _S('focal_length_tolerance', 'double', 1e-3,
-       'largest relative fx difference of the pair for it to count as normal', 0.0, 1.0),
-    _S('baseline_tolerance_m', 'double', 0.005,
-       'warn when the camera-info baseline (Tx, Ty of P) and the centres differ by more, m',
-       0.0, 1e6),
+    _RIG['focal_length_tolerance'],
+    _RIG['baseline_tolerance_m'],
     _RIG['normal_tolerance'],
     _S('keypoint_qos_depth', 'integer', 10,
        'history depth of the reliable keypoint_pairs subscription and of the points '
@@ -324,29 +323,19 @@ def build_pair(config: NodeConfig, left_model: 'CameraModel',
         (not a normal pair), or the rig is invalid.
 
     """
-    left, right = config.triangulation_pair
+    pair = config.triangulation_pair
+    left, right = pair
     f_left = float(left_model.focal_length_px)
     f_right = float(right_model.focal_length_px)
-    mismatch = abs(f_left - f_right) / max(f_left, f_right)
-    if mismatch > config.focal_length_tolerance:
-        raise ValueError(
-            f'not a normal pair: focal lengths differ, {left} fx = {f_left:g} px, '
-            f'{right} fx = {f_right:g} px (relative difference {mismatch:.3g} > '
-            f'focal_length_tolerance {config.focal_length_tolerance:g})')
+    focal = focal_length_disagreement(pair, f_left, f_right, config.focal_length_tolerance)
+    if focal:
+        raise ValueError(f'not a normal pair: {focal}')
     rig = NormalStereoRig.from_geometry(
         config.positions[left], config.positions[right], config.optical_axis,
         config.image_x_axis, 0.5 * (f_left + f_right), tolerance=config.normal_tolerance)
-    warnings = []
-    # A horizontal pair has its baseline in Tx = -P[0,3]/P[0,0], a vertical one
-    # in Ty = -P[1,3]/P[1,1] (REP-104); any direction: the length of (Tx, Ty).
-    info_baseline = math.hypot(float(right_model.baseline_m) - float(left_model.baseline_m),
-                               float(right_model.baseline_y_m) - float(left_model.baseline_y_m))
-    if abs(info_baseline - rig.baseline) > config.baseline_tolerance_m:
-        warnings.append(
-            f'camera info baseline |(Tx, Ty)| = {info_baseline:.4f} m (-P[0,3]/P[0,0], '
-            f'-P[1,3]/P[1,1] of {right}) disagrees with the configured centres '
-            f'({rig.baseline:.4f} m apart) by more than baseline_tolerance_m '
-            f'{config.baseline_tolerance_m:g}')
+    baseline = baseline_disagreement(pair, left_model, right_model, rig.baseline,
+                                     config.baseline_tolerance_m)
+    warnings = [baseline] if baseline else []
     pp_left = principal_point(config, left, left_model)
     pp_right = principal_point(config, right, right_model)
     for name, array in ((left, pp_left), (right, pp_right)):

@@ -264,3 +264,62 @@ def test_integers_for_floats_are_accepted_and_a_type_mistake_is_one_line(tmp_pat
     assert result.returncode == 1
     assert 'Traceback' not in result.stderr
     assert "parameter ratio must be a number, got 'high' (a string)" in result.stderr
+
+
+def _matcher_status(pipeline, seen):
+    """Publish the matcher's /diagnostics now; return its status as ``seen`` receives it."""
+    del seen[:]
+    assert pipeline.wait_for(
+        lambda: pipeline.matcher._diagnostics_pub.get_subscription_count() > 0)
+    pipeline.matcher.publish_diagnostics()
+    assert pipeline.wait_for(lambda: any(s.name == NODE_NAME for msg in seen for s in msg.status))
+    return next(s for msg in seen for s in msg.status if s.name == NODE_NAME)
+
+
+@pytest.mark.parametrize('right_fx, right_tx, expected', [
+    (700.0, BASELINE_M, None),
+    (700.0, 0.15, 'camera info baseline |(Tx, Ty)| = 0.1500 m (-P[0,3]/P[0,0], -P[1,3]/P[1,1] '
+                  'of right) disagrees with the configured centres (0.1200 m apart) by more '
+                  'than baseline_tolerance_m 0.005'),
+    (710.0, BASELINE_M, 'focal lengths differ, left fx = 700 px, right fx = 710 px (relative '
+                        'difference 0.0141 > focal_length_tolerance 0.001)'),
+])
+def test_camera_info_that_disagrees_with_the_rig_turns_the_status_warn(
+        right_fx, right_tx, expected):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    # The diagnostics timer never fires in the test: its statuses are the ones asked for.
+    pipeline = Pipeline(rig_parameters(BASELINE_M, extra={'max_features': 500,
+                                                          'diagnostics_period_s': 3600.0}))
+    try:
+        seen = []
+        pipeline.client.create_subscription(DiagnosticArray, '/diagnostics', seen.append, 10)
+        matching = pipeline.matcher.matching
+        infos = {'left': camera_info(320, 240, 700.0, (160.0, 120.0)),
+                 'right': camera_info(320, 240, right_fx, (160.0, 120.0), tx_m=right_tx)}
+
+        def taken(infos):
+            models = matching.models
+            return all(models[name] is not None
+                       and models[name].focal_length_px == info.p[0]
+                       and models[name].baseline_m == -info.p[3] / info.p[0]
+                       for name, info in infos.items())
+        assert pipeline.send_camera_info(infos, lambda: taken(infos))
+        status = _matcher_status(pipeline, seen)
+        if expected is None:
+            assert status.level == DiagnosticStatus.OK, status.message
+            assert 'camera info' not in status.message and 'differ' not in status.message
+        else:
+            assert status.level == DiagnosticStatus.WARN
+            assert expected in status.message, status.message
+            # The matcher goes on matching.
+            [out] = pipeline.send_images({'left': LEFT, 'right': RIGHT}, 40, encoding='mono8')
+            assert out.width > 100
+            # Camera info that agrees again: OK again.
+            agreeing = dict(infos, right=camera_info(320, 240, 700.0, (160.0, 120.0),
+                                                     tx_m=BASELINE_M))
+            assert pipeline.send_camera_info(agreeing, lambda: taken(agreeing))
+            again = _matcher_status(pipeline, seen)
+            assert again.level == DiagnosticStatus.OK, again.message
+            assert expected not in again.message
+    finally:
+        pipeline.close()

@@ -68,7 +68,8 @@ def _matcher():
                            tracks.append)
     matcher.arrivals = Arrivals(NAMES, clock=clock)
     for camera in NAMES:
-        matcher.on_camera_info(camera_info(), camera)
+        # The shipped rig: right 12 cm from left (camera info that disagrees is a WARN).
+        matcher.on_camera_info(camera_info(0.12 if camera == 'right' else 0.0), camera)
     return matcher, published, tracks, clock
 
 
