@@ -125,7 +125,7 @@ def test_the_real_data_demo_without_scikit_image_is_one_error_line(tmp_path):
     code = ('import sys; sys.modules["skimage"] = None; from stereo_normal_ros.tools.cli '
             'import main; sys.exit(main(["demo", "--real", "--output", %r]))' % str(tmp_path))
     result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                            timeout=60)
+                            timeout=HANG_GUARD_S)
     assert result.returncode == 2, result.stderr
     assert 'Traceback' not in result.stderr
     assert 'error: the Middlebury Motorcycle pair needs scikit-image' in result.stderr
@@ -137,7 +137,7 @@ def test_a_missing_optional_package_is_one_error_line(tmp_path, monkeypatch):
         code = ('import sys; sys.modules[%r] = None; from stereo_normal_ros.tools.cli import '
                 'main; sys.exit(main(["demo", "--output", %r]))' % (module, str(tmp_path)))
         result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                                timeout=60)
+                                timeout=HANG_GUARD_S)
         assert result.returncode == 2, result.stderr
         assert result.stderr.startswith(f'error: the demo needs the Python package {module} '
                                         '(rosdep key python3-')
@@ -148,7 +148,7 @@ def test_a_missing_optional_package_is_one_error_line(tmp_path, monkeypatch):
             f'sys.argv = ["x", "--output", {str(tmp_path / "bag")!r}]; '
             f'runpy.run_path({str(script)!r}, run_name="__main__")')
     result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                            timeout=60)
+                            timeout=HANG_GUARD_S)
     assert result.returncode == 2 and result.stderr == (
         'error: make_replay_bag.py needs the Python package rosbags (rosdep key '
         'python3-rosbags-pip), which cannot be imported: pip install rosbags (no apt '

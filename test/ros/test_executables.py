@@ -6,6 +6,8 @@ import signal
 import subprocess
 import sys
 
+from waiting import HANG_GUARD_S
+
 # A child that imports the executables' module the way the console script
 # does, says so, then imports what the node imports and waits.
 _CHILD = """
@@ -41,7 +43,7 @@ def test_a_signal_before_the_node_exists_ends_the_process_quietly():
         assert child.stdout.readline().startswith('imported')
         # Whether it is still importing or already waiting: one signal ends it.
         child.send_signal(sent)
-        out, err = child.communicate(timeout=30)
+        out, err = child.communicate(timeout=HANG_GUARD_S)
         assert child.returncode == 0, (sent, err)
         assert err == '', (sent, err)
         assert 'Traceback' not in out

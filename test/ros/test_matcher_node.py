@@ -13,6 +13,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from stereo_normal_ros.ros.images import array_to_image
 from stereo_normal_ros.ros.matcher_node import NODE_NAME, PAIR_FIELDS
 from stereo_normal_ros.ros.pointcloud import read_float_fields, read_keypoint_pairs
+from waiting import HANG_GUARD_S
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / 'config'
 BASELINE_M = 0.12
@@ -209,7 +210,7 @@ def test_three_cameras_publish_keypoint_tracks():
 def test_a_set_parameters_request_is_judged_as_one_change(pipeline):
     from rcl_interfaces.srv import SetParameters
     client = pipeline.client.create_client(SetParameters, f'/{NODE_NAME}/set_parameters')
-    assert client.wait_for_service(timeout_sec=10.0)
+    assert client.wait_for_service(timeout_sec=HANG_GUARD_S)
 
     def call(parameters):
         future = client.call_async(SetParameters.Request(
@@ -252,7 +253,7 @@ def test_integers_for_floats_are_accepted_and_a_type_mistake_is_one_line(tmp_pat
             "print(node.get_parameter('max_disparity_px').value, "
             "node.get_parameter('cameras.left.position').value); node.destroy_node()")
     result = subprocess.run([sys.executable, '-c', code, '--ros-args', '--params-file',
-                             str(good)], capture_output=True, text=True, timeout=60)
+                             str(good)], capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert result.returncode == 0, result.stderr
     assert '200.0 [1.0, 1.0, 1.0]' in result.stdout
     matcher['ratio'] = 'high'
@@ -260,7 +261,7 @@ def test_integers_for_floats_are_accepted_and_a_type_mistake_is_one_line(tmp_pat
     bad.write_text(yaml.safe_dump({NODE_NAME: {'ros__parameters': matcher}}))
     result = subprocess.run(
         [sys.executable, '-m', 'stereo_normal_ros.ros.matcher_node', '--ros-args',
-         '--params-file', str(bad)], capture_output=True, text=True, timeout=60)
+         '--params-file', str(bad)], capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert result.returncode == 1
     assert 'Traceback' not in result.stderr
     assert "parameter ratio must be a number, got 'high' (a string)" in result.stderr

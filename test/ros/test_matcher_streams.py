@@ -27,6 +27,7 @@ from stereo_normal_ros.tools.real_pair import load_motorcycle
 from test_compressed import bad_payloads
 from test_real_pair import _infos, _judge, MAX_MEDIAN_RELATIVE_ERROR, MAX_WRONG_SHARE, \
     MIN_CORRECT
+from waiting import HANG_GUARD_S
 
 #: The rectified run and the raw run's median depth errors differ by at most this.
 RECTIFY_TOLERANCE = 0.001
@@ -182,7 +183,7 @@ def _offset_frames(pipeline, pair, frames, offset_ns, expect):
         msgs = {'left': array_to_image(left, 'mono8', header(stamp, 'left_optical')),
                 'right': array_to_image(right, 'mono8', header(stamp + offset_ns, 'r'))}
         outputs += pipeline.send_images(msgs, stamp, expect='keypoint_pairs' if expect else None,
-                                        timeout=10.0 if expect else 0.0)
+                                        timeout=HANG_GUARD_S if expect else 0.0)
     return outputs
 
 

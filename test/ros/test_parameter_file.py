@@ -14,6 +14,7 @@ from stereo_normal_ros.ros.parameter_file import (
     flat_parameters, load_node_parameters, node_parameters, WILDCARD)
 from stereo_normal_ros.ros.parameter_spec import expand
 from stereo_normal_ros.ros.rig_config import RIG_PARAMETERS
+from waiting import HANG_GUARD_S
 import yaml
 
 CONFIG = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'stereo_normal.yaml'
@@ -70,7 +71,7 @@ def test_both_nodes_started_with_the_shipped_file_get_the_same_rig():
     # Real nodes, rclpy parsing the file: the rig is only in the /** section.
     result = subprocess.run(
         [sys.executable, '-c', _PRINT_BOTH, '--ros-args', '--params-file', str(CONFIG)],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True, text=True, timeout=HANG_GUARD_S,
         env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'))
     assert result.returncode == 0, result.stderr
     values = json.loads(result.stdout.strip().splitlines()[-1])

@@ -389,7 +389,7 @@ def test_ctrl_c_while_the_kernels_compile_at_a_first_start_is_quiet(tmp_path):
                 break
         os.killpg(process.pid, signal.SIGINT)
         signalled = time.monotonic()
-        out, _ = process.communicate(timeout=60)
+        out, _ = process.communicate(timeout=HANG_GUARD_S)
         exit_s = time.monotonic() - signalled
     finally:
         if process.poll() is None:
