@@ -15,7 +15,9 @@ import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 from ros_harness import Harness, keypoint_cloud, LEFT, pixels, RIGHT, scene
+from sensor_msgs.msg import Image, PointCloud2
 
 from stereo_normal_ros.ros.images import array_to_image
 from stereo_normal_ros.ros.matcher_node import NODE_NAME as MATCHER
@@ -74,6 +76,48 @@ def _stamp(msg):
     return msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
 
 
+class InactiveTakes:
+    """
+    The stamps of the messages a node's data callbacks took while it was not active.
+
+    What the design promises: a message taken while the node is not active
+    is not answered. (A message sent while it is inactive may still be in
+    flight when an activation is processed, and then be answered.)
+    :meth:`watch` wraps the callbacks of the node's subscriptions of
+    ``types`` (``{topic: message type}``, raw bytes deserialized for the
+    stamp); call it after every configure, which creates them anew.
+    """
+
+    def __init__(self, node, types):
+        self.node = node
+        self.types = types
+        self.stamps = set()
+        self._lock = threading.Lock()
+
+    def watch(self):
+        """Wrap the callbacks of the node's subscriptions of ``types`` not yet wrapped."""
+        for subscription in self.node.subscriptions:
+            msg_type = self.types.get(subscription.topic_name)
+            if msg_type is None or getattr(subscription.callback, 'watched', False):
+                continue
+
+            def watched(msg, original=subscription.callback, msg_type=msg_type):
+                before = self.node.active
+                original(msg)
+                if not before and not self.node.active:     # the callback's check saw it too
+                    if isinstance(msg, (bytes, bytearray, memoryview)):
+                        msg = deserialize_message(bytes(msg), msg_type)
+                    with self._lock:
+                        self.stamps.add(_stamp(msg))
+            watched.watched = True
+            subscription.callback = watched
+
+    def any_between(self, start, end):
+        """Return whether a message stamped in (start, end] was taken while not active."""
+        with self._lock:
+            return any(start < stamp <= end for stamp in self.stamps)
+
+
 def _set_parameters(spun, client_node, node_name, values):
     """Set parameters through the node's ~/set_parameters service (as ros2 param set)."""
     client = client_node.create_client(SetParameters, f'/{node_name}/set_parameters')
@@ -86,17 +130,17 @@ def _set_parameters(spun, client_node, node_name, values):
     return future.result().results
 
 
-def _run_cycle(spun, lifecycle, received, traffic, ready_again, bad_message):
+def _run_cycle(spun, lifecycle, received, traffic, ready_again, bad_message, takes):
     """
     Take a node through the whole cycle while ``traffic`` flows; check the outputs.
 
     ``received()`` returns the outputs so far; ``ready_again()`` makes the
     node ready after a configure (camera info) and returns whether it is;
     ``bad_message()`` sends the node a bad message and returns once it is
-    dropped (never an error transition). Returns the first output of each
-    active period.
+    dropped (never an error transition); ``takes`` is the node's
+    :class:`InactiveTakes`. Returns the first output of each active period.
     """
-    inactive_stamps = []
+    unconfigured_stamps = []
     first_outputs = []
 
     def answered_after(stamp):
@@ -113,13 +157,20 @@ def _run_cycle(spun, lifecycle, received, traffic, ready_again, bad_message):
         start = traffic.mark()
         # Wait for traffic to flow past the inactive node.
         assert spun.wait_for(lambda: traffic.mark() >= start + 5, HANG_GUARD_S)
-        inactive_stamps.append((start, traffic.mark()))
+        if state == 'unconfigured':
+            # No subscription exists: nothing sent now can ever reach the node.
+            unconfigured_stamps.append((start, traffic.mark()))
+        else:
+            # The node took some of it while inactive (and answers none of those).
+            assert spun.wait_for(lambda: takes.any_between(start, traffic.mark()),
+                                 HANG_GUARD_S), 'the inactive node took no message'
 
     assert lifecycle.state() == 'unconfigured'
     assert PRIMARY_STATES <= set(lifecycle.available_states())
     assert set(lifecycle.available_transitions()) == {'configure', 'shutdown'}
     inactive_period('unconfigured')
     assert lifecycle.change('configure')
+    takes.watch()
     assert ready_again()
     inactive_period('inactive')
     assert set(lifecycle.available_transitions()) == {'activate', 'cleanup', 'shutdown'}
@@ -131,14 +182,18 @@ def _run_cycle(spun, lifecycle, received, traffic, ready_again, bad_message):
     assert lifecycle.change('cleanup')
     inactive_period('unconfigured')
     assert lifecycle.change('configure')
+    takes.watch()
     assert ready_again()
     assert lifecycle.change('activate')
     active_period()
     assert lifecycle.change('shutdown') and lifecycle.state() == 'finalized'
     stamps = [_stamp(m) for m in received()]
-    # Nothing sent while the node was not active was answered.
-    for start, end in inactive_stamps:
+    # Nothing sent while the node was unconfigured, nor taken while it was
+    # inactive, was answered.
+    for start, end in unconfigured_stamps:
         assert not any(start < s <= end for s in stamps), (start, end)
+    answered_inactive = sorted(set(stamps) & takes.stamps)
+    assert not answered_inactive, f'taken while inactive, and answered: {answered_inactive}'
     return first_outputs
 
 
@@ -164,7 +219,8 @@ def test_the_triangulation_node_goes_through_every_transition_with_traffic_flowi
 
         try:
             outputs = _run_cycle(harness, lifecycle, received, traffic,
-                                 harness.send_camera_info, bad_message)
+                                 harness.send_camera_info, bad_message,
+                                 InactiveTakes(harness.node, {'/keypoint_pairs': PointCloud2}))
         finally:
             traffic.stop()
         points = [np.frombuffer(m.data, dtype=np.float32).reshape(-1, 5)[:, :3]
@@ -264,7 +320,8 @@ def test_the_matcher_goes_through_every_transition_with_traffic_flowing():
 
         try:
             outputs = _run_cycle(pipeline, lifecycle, received, traffic, lambda: True,
-                                 bad_message)
+                                 bad_message, InactiveTakes(pipeline.matcher, {
+                                     '/left/image_rect': Image, '/right/image_rect': Image}))
         finally:
             traffic.stop()
         assert len(outputs) == 3
