@@ -8,7 +8,8 @@ import time
 
 import numpy as np
 import rclpy
-from rclpy.executors import MultiThreadedExecutor
+from rclpy._rclpy_pybind11 import InvalidHandle
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, ShutdownException
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, PointCloud2
@@ -84,8 +85,34 @@ class SpunNodes:
         self.executor = MultiThreadedExecutor(num_threads=threads, context=self.context)
         for node in self._spun:
             self.executor.add_node(node)
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._closing = threading.Event()
+        self._thread = threading.Thread(target=self._spin_until_closed, daemon=True)
         self._thread.start()
+
+    def _spin_until_closed(self):
+        """
+        Spin the executor until :meth:`close`.
+
+        rclpy's MultiThreadedExecutor builds its wait set in this thread while
+        callbacks run in the others. A callback that destroys entities (a
+        lifecycle transition destroys what configure built) can leave one in
+        the list being gone through, already being destroyed: InvalidHandle.
+        It is gone from the next round, so the round starts again; otherwise
+        the thread would die and nothing (the client's answers either) be spun.
+        Whatever a round raises while :meth:`close` shuts the executor down
+        ends the loop.
+        """
+        while not self._closing.is_set() and self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.1)
+            except InvalidHandle:
+                continue
+            except (ShutdownException, ExternalShutdownException):
+                break
+            except Exception:   # noqa: B902 - re-raised unless close() is tearing it down
+                if self._closing.is_set():
+                    break
+                raise
 
     def wait_for(self, predicate, timeout=HANG_GUARD_S):
         """
@@ -108,11 +135,12 @@ class SpunNodes:
 
     def close(self):
         """Stop spinning and shut everything down."""
+        self._closing.set()
         self.executor.shutdown()
+        self._thread.join(timeout=HANG_GUARD_S)
         for node in self._spun:
             node.destroy_node()
         rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
 
 
 class Harness(SpunNodes):
