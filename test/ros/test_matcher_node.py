@@ -13,6 +13,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from stereo_normal_ros.ros.images import array_to_image
 from stereo_normal_ros.ros.matcher_node import NODE_NAME, PAIR_FIELDS
 from stereo_normal_ros.ros.pointcloud import read_float_fields, read_keypoint_pairs
+from waiting import HANG_GUARD_S
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / 'config'
 BASELINE_M = 0.12
@@ -209,7 +210,7 @@ def test_three_cameras_publish_keypoint_tracks():
 def test_a_set_parameters_request_is_judged_as_one_change(pipeline):
     from rcl_interfaces.srv import SetParameters
     client = pipeline.client.create_client(SetParameters, f'/{NODE_NAME}/set_parameters')
-    assert client.wait_for_service(timeout_sec=10.0)
+    assert client.wait_for_service(timeout_sec=HANG_GUARD_S)
 
     def call(parameters):
         future = client.call_async(SetParameters.Request(
@@ -252,7 +253,7 @@ def test_integers_for_floats_are_accepted_and_a_type_mistake_is_one_line(tmp_pat
             "print(node.get_parameter('max_disparity_px').value, "
             "node.get_parameter('cameras.left.position').value); node.destroy_node()")
     result = subprocess.run([sys.executable, '-c', code, '--ros-args', '--params-file',
-                             str(good)], capture_output=True, text=True, timeout=60)
+                             str(good)], capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert result.returncode == 0, result.stderr
     assert '200.0 [1.0, 1.0, 1.0]' in result.stdout
     matcher['ratio'] = 'high'
@@ -260,7 +261,66 @@ def test_integers_for_floats_are_accepted_and_a_type_mistake_is_one_line(tmp_pat
     bad.write_text(yaml.safe_dump({NODE_NAME: {'ros__parameters': matcher}}))
     result = subprocess.run(
         [sys.executable, '-m', 'stereo_normal_ros.ros.matcher_node', '--ros-args',
-         '--params-file', str(bad)], capture_output=True, text=True, timeout=60)
+         '--params-file', str(bad)], capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert result.returncode == 1
     assert 'Traceback' not in result.stderr
     assert "parameter ratio must be a number, got 'high' (a string)" in result.stderr
+
+
+def _matcher_status(pipeline, seen):
+    """Publish the matcher's /diagnostics now; return its status as ``seen`` receives it."""
+    del seen[:]
+    assert pipeline.wait_for(
+        lambda: pipeline.matcher._diagnostics_pub.get_subscription_count() > 0)
+    pipeline.matcher.publish_diagnostics()
+    assert pipeline.wait_for(lambda: any(s.name == NODE_NAME for msg in seen for s in msg.status))
+    return next(s for msg in seen for s in msg.status if s.name == NODE_NAME)
+
+
+@pytest.mark.parametrize('right_fx, right_tx, expected', [
+    (700.0, BASELINE_M, None),
+    (700.0, 0.15, 'camera info baseline |(Tx, Ty)| = 0.1500 m (-P[0,3]/P[0,0], -P[1,3]/P[1,1] '
+                  'of right) disagrees with the configured centres (0.1200 m apart) by more '
+                  'than baseline_tolerance_m 0.005'),
+    (710.0, BASELINE_M, 'focal lengths differ, left fx = 700 px, right fx = 710 px (relative '
+                        'difference 0.0141 > focal_length_tolerance 0.001)'),
+])
+def test_camera_info_that_disagrees_with_the_rig_turns_the_status_warn(
+        right_fx, right_tx, expected):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    # The diagnostics timer never fires in the test: its statuses are the ones asked for.
+    pipeline = Pipeline(rig_parameters(BASELINE_M, extra={'max_features': 500,
+                                                          'diagnostics_period_s': 3600.0}))
+    try:
+        seen = []
+        pipeline.client.create_subscription(DiagnosticArray, '/diagnostics', seen.append, 10)
+        matching = pipeline.matcher.matching
+        infos = {'left': camera_info(320, 240, 700.0, (160.0, 120.0)),
+                 'right': camera_info(320, 240, right_fx, (160.0, 120.0), tx_m=right_tx)}
+
+        def taken(infos):
+            models = matching.models
+            return all(models[name] is not None
+                       and models[name].focal_length_px == info.p[0]
+                       and models[name].baseline_m == -info.p[3] / info.p[0]
+                       for name, info in infos.items())
+        assert pipeline.send_camera_info(infos, lambda: taken(infos))
+        status = _matcher_status(pipeline, seen)
+        if expected is None:
+            assert status.level == DiagnosticStatus.OK, status.message
+            assert 'camera info' not in status.message and 'differ' not in status.message
+        else:
+            assert status.level == DiagnosticStatus.WARN
+            assert expected in status.message, status.message
+            # The matcher goes on matching.
+            [out] = pipeline.send_images({'left': LEFT, 'right': RIGHT}, 40, encoding='mono8')
+            assert out.width > 100
+            # Camera info that agrees again: OK again.
+            agreeing = dict(infos, right=camera_info(320, 240, 700.0, (160.0, 120.0),
+                                                     tx_m=BASELINE_M))
+            assert pipeline.send_camera_info(agreeing, lambda: taken(agreeing))
+            again = _matcher_status(pipeline, seen)
+            assert again.level == DiagnosticStatus.OK, again.message
+            assert expected not in again.message
+    finally:
+        pipeline.close()
