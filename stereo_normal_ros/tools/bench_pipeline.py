@@ -14,13 +14,21 @@ Three figures per image size, from the same frames in one run:
 - **two processes**: the matcher and the triangulation node as subprocesses
   (:class:`stereo_normal_ros.tools.real_pipeline.Pipeline`);
 - **one process**: ``stereo_pipeline_node`` as a subprocess (the pairs pass
-  in memory).
+  in memory);
+- **transport only**: the same frames to a bare rclpy relay that answers
+  each pair of images with an empty cloud
+  (:mod:`stereo_normal_ros.tools.bench_transport`): what the image
+  transport alone costs, the floor under both pipelines.
 
 Through the pipelines, this process is the camera driver: it publishes both
 images (reliable, as the matcher subscribes them) at a fixed rate (30 Hz by
 default) and times each frame from its first publish to the arrival of its
-``points``; p50, p99 and max. Every process runs with the launch files'
-default transports: the shipped Fast DDS profile
+``points``; p50, p99 and max. The messages are serialized once and
+restamped per frame before the clock starts (the driver's work, like
+filling them), and the timing starts once both nodes' numba kernels serve
+(they compile or load in the background, the numpy kernels matching
+meanwhile), after a few frames more; so does the compute's. Every process
+runs with the launch files' default transports: the shipped Fast DDS profile
 (``config/fastdds_large_images.xml``), unless ``--fastdds-profile`` names
 another or '' (none). The ratios of the pipelines' percentiles to the compute
 median are the transport's and the executor's share; the targets at
@@ -30,13 +38,15 @@ processes p99 <= 3x.
 
 import os
 import pathlib
+import struct
 import tempfile
 import time
 from typing import Any, Dict, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ['TARGETS', 'compute', 'pipeline_ratios', 'print_report', 'run', 'through_pipeline']
+__all__ = ['TARGETS', 'compute', 'pipeline_ratios', 'print_report', 'restamped', 'run',
+           'through_pipeline', 'wait_for_kernels']
 
 #: (pipeline, figure, at most this many times the compute median, or ms for 'max_ms').
 TARGETS = (('one process', 'p50_ms', 1.25), ('one process', 'p99_ms', 2.0),
@@ -44,6 +54,23 @@ TARGETS = (('one process', 'p50_ms', 1.25), ('one process', 'p99_ms', 2.0),
 _TARGET_SIZE = '1280x720'
 _WARM_UP_FRAMES = 3
 _DRAIN_TIMEOUT_S = 10.0
+_KERNEL_TIMEOUT_S = 120.0
+# What each node logs once its numba kernels serve (node_base's nodes: the
+# matcher and the triangulation node).
+_KERNELS_READY = 'kernels: switched from numpy to numba'
+# A serialized message: the 4-byte CDR encapsulation, then the header's
+# stamp (int32 sec, uint32 nanosec; little-endian, as rmw serializes here).
+_STAMP = struct.Struct('<iI')
+_STAMP_OFFSET = 4
+
+
+def restamped(serialized: bytes, stamp: tuple) -> bytes:
+    """Return a serialized message with a header first, its stamp ``(sec, nanosec)`` replaced."""
+    if serialized[:2] != b'\x00\x01':
+        raise ValueError('not a little-endian CDR message (encapsulation '
+                         f'{serialized[:2].hex()})')
+    return b''.join((serialized[:_STAMP_OFFSET], _STAMP.pack(*stamp),
+                     serialized[_STAMP_OFFSET + _STAMP.size:]))
 
 
 def _stamp(message: Any, stamp_ns: int) -> None:
@@ -108,6 +135,15 @@ def compute(parameters_file: pathlib.Path, infos: Mapping[str, object],
             for name, info in infos.items():
                 publishers[name].publish(info)
             executor.spin_once(timeout_sec=0.05)
+        # Timed on the compiled kernels: the warm-ups hold every kernel at
+        # numpy (the same bytes, slower) while they compile or load them, and
+        # their compiling competes for the GIL and the cores.
+        matcher.start_kernel_warm_up()
+        for node in (matcher, triangulation):
+            if node.kernel_warm_up is not None \
+                    and not node.kernel_warm_up.wait(_KERNEL_TIMEOUT_S):
+                raise OSError(f'the kernels of {node.get_name()} did not compile in '
+                              f'{_KERNEL_TIMEOUT_S:g} s')
         counts = triangulation.reporter.counts
         times, pairs = [], []
         for frame in range(frames + _WARM_UP_FRAMES):
@@ -150,32 +186,30 @@ def through_pipeline(parameters_file: pathlib.Path, log_folder: pathlib.Path,
         ``keypoint_pairs``).
 
     """
+    from rclpy.serialization import serialize_message
+    from stereo_normal_ros.tools.bench_transport import timed_frames
     from stereo_normal_ros.tools.real_pipeline import Pipeline, PipelineError
 
+    # The camera driver's work, not timed: the messages are serialized once
+    # and restamped per frame before their publish (rclpy's conversion and
+    # serialization of a 2.7 MB image cost about as much as its transport).
+    serialized = {name: serialize_message(message) for name, message in messages.items()}
     pipeline = Pipeline(parameters_file, log_folder, infos, single_process=single_process)
     try:
         pipeline.wait_ready()
         pipeline.warm_up(messages)
-        period = 1.0 / rate_hz
-        sent = {}
-        first = time.perf_counter() + period
-        for frame in range(frames):
-            due = first + frame * period
-            # Spinning returns at each callback: the points are taken as they come.
-            while (now := time.perf_counter()) < due:
-                pipeline.executor.spin_once(timeout_sec=due - now)
-            key = divmod((frame + 1) * 10 ** 7 + 10 ** 9, 10 ** 9)
-            for message in messages.values():
-                message.header.stamp.sec, message.header.stamp.nanosec = key
-            sent[key] = time.perf_counter()
-            for name, message in messages.items():
-                pipeline.image_pubs[name].publish(message)
+        wait_for_kernels(pipeline)
+        for frame in range(_WARM_UP_FRAMES):
+            pipeline.send(messages, 10 ** 9 - _WARM_UP_FRAMES + frame)
         arrived = pipeline.arrival['/points']
-        try:
-            pipeline.spin_until(lambda: all(key in arrived for key in sent), _DRAIN_TIMEOUT_S,
-                                'the points of every frame')
-        except PipelineError:
-            pass    # lost frames are counted, not fatal
+
+        def drain(done: Any) -> None:
+            try:
+                pipeline.spin_until(done, _DRAIN_TIMEOUT_S, 'the points of every frame')
+            except PipelineError:
+                pass    # lost frames are counted, not fatal
+        sent = timed_frames(lambda timeout: pipeline.executor.spin_once(timeout_sec=timeout),
+                            pipeline.image_pubs, serialized, arrived, frames, rate_hz, drain)
         latencies = [arrived[key] - start for key, start in sent.items() if key in arrived]
         clouds = pipeline.arrival['/keypoint_pairs']
         to_pairs = [clouds[key] - start for key, start in sent.items() if key in clouds]
@@ -188,6 +222,25 @@ def through_pipeline(parameters_file: pathlib.Path, log_folder: pathlib.Path,
             'frames': frames, 'received': len(latencies), 'rate_hz': rate_hz,
             'pairs': int(np.median(pairs)) if pairs else 0, **_percentiles(latencies),
             'to_pairs_p50_ms': _percentiles(to_pairs)['p50_ms']}
+
+
+def wait_for_kernels(pipeline: Any, timeout_s: float = _KERNEL_TIMEOUT_S) -> None:
+    """
+    Spin until every node of ``pipeline`` logged that its numba kernels serve.
+
+    Both nodes compile (or load) their kernels in the background and match
+    with the numpy kernels meanwhile: frames timed before then measure the
+    warm-up. Without numba nothing is waited for.
+    """
+    from stereo_normal_ros.core.kernels import NUMBA_UNAVAILABLE
+    if NUMBA_UNAVAILABLE:
+        return
+    nodes = 2      # the matcher and the triangulation node, in one process or two
+
+    def ready() -> bool:
+        return sum(path.read_text(errors='replace').count(_KERNELS_READY)
+                   for path in pipeline.logs.values() if path.exists()) >= nodes
+    pipeline.spin_until(ready, timeout_s, "the nodes' numba kernels")
 
 
 def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
@@ -217,6 +270,7 @@ def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
     """
     import cv2
     from stereo_normal_ros.ros.images import array_to_image
+    from stereo_normal_ros.tools.bench_transport import transport_floor
     from stereo_normal_ros.tools.real_pipeline import camera_infos, write_parameters
     from stereo_normal_ros.tools.ros_env import configure_ros_environment, DDS_PROFILE_VARIABLE
 
@@ -248,6 +302,13 @@ def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
                 result['latency'].append({'size': size, 'encoding': encoding,
                                           'image_bytes': int(left.nbytes),
                                           'profile': profile, **row})
+            floor = transport_floor(folder, messages, frames, rate_hz)
+            seconds = floor.pop('seconds')
+            row = {**floor, 'pairs': 0, **_percentiles(seconds), 'to_pairs_p50_ms': None}
+            rows[row['pipeline']] = row
+            result['latency'].append({'size': size, 'encoding': encoding,
+                                      'image_bytes': int(left.nbytes), 'profile': profile,
+                                      **row})
         result['pipeline_ratios'] += pipeline_ratios(size, own, rows)
     return result
 

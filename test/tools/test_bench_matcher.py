@@ -63,15 +63,20 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     [compute] = result['compute']
     assert compute['size'] == '741x500' and compute['frames'] == 3 and compute['pairs'] > 300
     assert 0 < compute['p50_ms'] <= compute['p99_ms'] <= compute['max_ms']
-    assert [row['pipeline'] for row in result['latency']] == ['two processes', 'one process']
+    assert [row['pipeline'] for row in result['latency']] == [
+        'two processes', 'one process', 'transport only']
     for row in result['latency']:
         assert row['size'] == '741x500' and row['encoding'] == 'rgb8' and row['rate_hz'] == 30.0
+        assert row['profile'].endswith('fastdds_large_images.xml')
+        assert 0 < row['p50_ms'] <= row['p99_ms'] <= row['max_ms']
+    for row in result['latency'][:2]:
         # A matcher slower than the camera skips sets (never behind): at
         # least one frame comes through, none twice.
         assert row['frames'] == 3 and 1 <= row['received'] <= 3 and row['pairs'] > 300
-        assert row['profile'].endswith('fastdds_large_images.xml')
-        assert 0 < row['p50_ms'] <= row['p99_ms'] <= row['max_ms']
         assert 0 < row['to_pairs_p50_ms']
+    # The bare relay answers every frame (it does no work to fall behind with).
+    floor = result['latency'][2]
+    assert floor['frames'] == floor['received'] == 3 and floor['to_pairs_p50_ms'] is None
     # Two processes: the points come after the pairs (in one, the points go first).
     assert result['latency'][0]['to_pairs_p50_ms'] <= result['latency'][0]['p50_ms']
     for row, latency in zip(result['pipeline_ratios'], result['latency']):

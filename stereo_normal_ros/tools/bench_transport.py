@@ -1,0 +1,195 @@
+# SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
+# SPDX-License-Identifier: Apache-2.0
+"""
+The transport alone: both images to a bare rclpy relay and its answer back, for ``bench-matcher``.
+
+What the pipelines' latency cannot go below on this machine: the images of
+a frame published as the pipelines get them (reliable, serialized once and
+restamped, the same Fast DDS profile) to a subprocess that takes them as
+serialized bytes (``raw=True``, as the matcher) and, once both of a stamp
+are in, publishes an empty ``points`` cloud with that stamp; timed from the
+first publish to that cloud's arrival. No matching, no triangulation: the
+image transport, one executor round per image, and a small message back.
+
+The relay runs as ``python -m stereo_normal_ros.tools.bench_transport``.
+"""
+
+import pathlib
+import struct
+import sys
+import time
+from typing import Any, Callable, Mapping
+
+__all__ = ['RELAY_NAME', 'main', 'timed_frames', 'transport_floor']
+
+RELAY_NAME = 'bench_image_relay'
+_CAMERAS = ('left', 'right')
+_READY_TIMEOUT_S = 30.0
+_DRAIN_TIMEOUT_S = 10.0
+_WARM_UP_FRAMES = 3
+_STOP_TIMEOUT_S = 5.0
+_STAMP = struct.Struct('<iI')
+
+
+def timed_frames(spin_once: Callable[[float], object], publishers: Mapping[str, Any],
+                 serialized: Mapping[str, bytes], arrived: Mapping[tuple, float],
+                 frames: int, rate_hz: float, drain: Callable[[Callable[[], bool]], object],
+                 ) -> dict:
+    """
+    Publish ``frames`` frames at ``rate_hz``; return ``{(sec, nanosec): first publish time}``.
+
+    ``serialized``: ``{camera: serialized Image}``, restamped per frame
+    (:func:`stereo_normal_ros.tools.bench_pipeline.restamped`) before the
+    clock starts; ``arrived``: ``{(sec, nanosec): perf_counter time}`` the
+    caller's subscription fills while ``spin_once(timeout_s)`` spins;
+    ``drain(predicate)`` spins until every frame is in or gives up.
+    """
+    from stereo_normal_ros.tools.bench_pipeline import restamped
+    period = 1.0 / rate_hz
+    sent = {}
+    first = time.perf_counter() + period
+    for frame in range(frames):
+        due = first + frame * period
+        # Spinning returns at each callback: the answers are taken as they come.
+        while (now := time.perf_counter()) < due:
+            spin_once(due - now)
+        key = divmod((frame + 1) * 10 ** 7 + 10 ** 9, 10 ** 9)
+        frame_bytes = {name: restamped(data, key) for name, data in serialized.items()}
+        sent[key] = time.perf_counter()
+        for name, data in frame_bytes.items():
+            publishers[name].publish(data)
+    drain(lambda: all(key in arrived for key in sent))
+    return sent
+
+
+def transport_floor(log_folder: pathlib.Path, messages: Mapping[str, Any], frames: int,
+                    rate_hz: float) -> dict:
+    """
+    Time ``frames`` image pairs at ``rate_hz`` through the bare relay; return the latencies.
+
+    Returns
+    -------
+    dict
+        ``pipeline`` ('transport only'), ``frames``, ``received``,
+        ``rate_hz`` and the seconds of every received frame (``seconds``).
+
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import Image, PointCloud2
+    from stereo_normal_ros.tools.bench_pipeline import restamped
+    from stereo_normal_ros.tools.ros_env import (
+        log_tail, shut_down_client, start_logged, stop_process)
+
+    serialized = {name: serialize_message(messages[name]) for name in _CAMERAS}
+    log = log_folder / f'{RELAY_NAME}.log'
+    process = start_logged(['-m', 'stereo_normal_ros.tools.bench_transport'], log)
+    context = rclpy.Context()
+    node = executor = None
+    try:
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+        node = rclpy.create_node('bench_transport_client', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        publishers = {name: node.create_publisher(Image, f'/{name}/image_rect', reliable)
+                      for name in _CAMERAS}
+        arrived: dict = {}
+
+        def on_points(msg: Any) -> None:
+            arrived[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.perf_counter()
+        subscription = node.create_subscription(
+            PointCloud2, '/points', on_points,
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+
+        def spin_until(predicate: Callable[[], bool], timeout_s: float, what: str) -> bool:
+            end = time.monotonic() + timeout_s
+            while not predicate():
+                if process.poll() is not None:
+                    raise OSError(f'the image relay exited with code {process.returncode}:\n'
+                                  + log_tail(log))
+                if time.monotonic() > end:
+                    if what:
+                        raise OSError(f'timed out after {timeout_s:g} s waiting for {what}')
+                    return False
+                executor.spin_once(timeout_sec=0.01)
+            return True
+        spin_until(lambda: all(p.get_subscription_count() >= 1 for p in publishers.values())
+                   and subscription.get_publisher_count() >= 1, _READY_TIMEOUT_S,
+                   'the image relay to subscribe the images')
+        # Discovery may still be completing: frames until one comes back.
+        for attempt in range(1, 10 * _WARM_UP_FRAMES + 1):
+            key = (0, attempt)
+            for name, data in serialized.items():
+                publishers[name].publish(restamped(data, key))
+            spin_until(lambda: key in arrived, 2.0, '')
+            if sum(1 for k in arrived if k[0] == 0) >= _WARM_UP_FRAMES:
+                break
+        sent = timed_frames(lambda timeout: executor.spin_once(timeout_sec=timeout),
+                            publishers, serialized, arrived, frames, rate_hz,
+                            lambda done: spin_until(done, _DRAIN_TIMEOUT_S, ''))
+        seconds = [arrived[key] - start for key, start in sent.items() if key in arrived]
+    finally:
+        shut_down_client(executor, node, context)
+        problem = stop_process(process, _STOP_TIMEOUT_S)
+    if problem:
+        raise OSError(f'the image relay {problem}:\n' + log_tail(log))
+    return {'pipeline': 'transport only', 'frames': frames, 'received': len(seconds),
+            'rate_hz': rate_hz, 'seconds': seconds}
+
+
+def _relay_node() -> Any:
+    """Return the bare relay node (rclpy initialised): both images in, a stamp out."""
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image, PointCloud2
+
+    node = Node(RELAY_NAME)
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    publisher = node.create_publisher(PointCloud2, '/points', reliable)
+    waiting: dict = {}
+
+    def on_image(data: bytes, camera: str) -> None:
+        # The stamp straight from the bytes (after the 4-byte encapsulation).
+        key = _STAMP.unpack_from(data, 4)
+        cameras = waiting.setdefault(key, set())
+        cameras.add(camera)
+        if len(cameras) == len(_CAMERAS):
+            for older in [k for k in waiting if k <= key]:
+                del waiting[older]
+            cloud = PointCloud2()
+            cloud.header.stamp.sec, cloud.header.stamp.nanosec = key
+            publisher.publish(cloud)
+    for camera in _CAMERAS:
+        node.create_subscription(Image, f'/{camera}/image_rect',
+                                 lambda data, camera=camera: on_image(data, camera),
+                                 reliable, raw=True)
+    return node
+
+
+def main() -> int:
+    """Run the relay until SIGINT (as a subprocess of :func:`transport_floor`)."""
+    from stereo_normal_ros.tools.ros_env import configure_ros_environment
+    configure_ros_environment()
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init()
+    node = None
+    try:
+        node = _relay_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
