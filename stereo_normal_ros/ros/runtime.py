@@ -21,7 +21,8 @@ import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-__all__ = ['SPIN_TIMEOUT_S', 'linger', 'retain_freed_memory', 'route_warnings_to', 'run_node']
+__all__ = ['GIL_SWITCH_INTERVAL_S', 'SPIN_TIMEOUT_S', 'hand_over_the_gil_quickly', 'linger',
+           'retain_freed_memory', 'route_warnings_to', 'run_node']
 
 _LOG_THROTTLE_S = 5.0
 
@@ -50,6 +51,28 @@ def retain_freed_memory(mmap_threshold: int = 32 * 2 ** 20,
         return False
     return bool(mallopt(_M_MMAP_THRESHOLD, int(mmap_threshold))) and \
         bool(mallopt(_M_TRIM_THRESHOLD, int(trim_threshold)))
+
+
+#: How long a thread holding the GIL runs before one waiting for it gets it, s.
+GIL_SWITCH_INTERVAL_S = 0.0005
+
+
+def hand_over_the_gil_quickly(interval_s: float = GIL_SWITCH_INTERVAL_S) -> None:
+    """
+    Make a thread waiting for the GIL get it within ``interval_s`` (Python's default: 5 ms).
+
+    The matcher matches in a thread of its own while the executor's thread
+    takes the next images, and every return from OpenCV or numba (which
+    run without the GIL) waits for the GIL again: with the default interval
+    each such wait can last 5 ms when the other thread runs Python (an
+    executor round of two nodes, the take of an image), and a frame has
+    dozens of them. At 30 Hz on two busy cores the single-process pipeline's
+    median latency was lower with 0.5 ms in each of five interleaved pairs
+    of runs, by 10-50 % (doc/benchmarks/pipeline.rst).
+    Process-wide, so only the nodes' ``main`` calls it (through
+    :func:`run_node`).
+    """
+    sys.setswitchinterval(float(interval_s))
 
 
 def route_warnings_to(logger: Any) -> None:
@@ -109,7 +132,9 @@ def run_node(make_node: Callable[[], Any], node_name: str, *, args: Sequence[str
     """
     Run a node until shutdown: the ``main()`` of the package's executables.
 
-    ``rclpy.init``, ``make_node()``, spin until a signal or the node's
+    Process-wide first: :func:`retain_freed_memory` and
+    :func:`hand_over_the_gil_quickly`. Then ``rclpy.init``, ``make_node()``,
+    spin until a signal or the node's
     lifecycle ``shutdown`` (``node.finalized``), then destroy and shut down. SIGINT
     and SIGTERM never raise KeyboardInterrupt: they end the loop within
     :data:`SPIN_TIMEOUT_S`, and the node is destroyed while its context is
@@ -138,6 +163,7 @@ def run_node(make_node: Callable[[], Any], node_name: str, *, args: Sequence[str
 
     """
     retain_freed_memory()
+    hand_over_the_gil_quickly()
     interrupts = _Interrupts()
     # Replaces the executables' early handlers (ros/executables.py): from
     # here on a signal is a shutdown of whatever exists.

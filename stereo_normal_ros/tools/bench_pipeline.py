@@ -39,6 +39,7 @@ processes p99 <= 3x.
 import os
 import pathlib
 import struct
+import sys
 import tempfile
 import time
 from typing import Any, Dict, Mapping, Sequence
@@ -111,10 +112,14 @@ def compute(parameters_file: pathlib.Path, infos: Mapping[str, object],
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
     from stereo_normal_ros.ros.pipeline_node import make_pipeline
+    from stereo_normal_ros.ros.runtime import hand_over_the_gil_quickly
 
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     nodes: tuple = ()
+    # The GIL hand-over of the nodes' processes (ros/runtime.py), for the compute's length.
+    interval = sys.getswitchinterval()
+    hand_over_the_gil_quickly()
     try:
         nodes = make_pipeline(context=context,
                               cli_args=['--ros-args', '--params-file', str(parameters_file)])
@@ -166,6 +171,7 @@ def compute(parameters_file: pathlib.Path, infos: Mapping[str, object],
                 times.append(elapsed)
                 pairs.append(counts['pairs_received'] - received)
     finally:
+        sys.setswitchinterval(interval)
         for node in reversed(nodes):
             node.destroy_node()
         context.try_shutdown()

@@ -165,8 +165,8 @@ def _relay_node() -> Any:
             publisher.publish(cloud)
     for camera in _CAMERAS:
         node.create_subscription(Image, f'/{camera}/image_rect',
-                                 lambda data, camera=camera: on_image(data, camera),
-                                 reliable, raw=True)
+                                 lambda data, camera=camera:  # type: ignore[misc]  # rclpy
+                                 on_image(data, camera), reliable, raw=True)
     return node
 
 
