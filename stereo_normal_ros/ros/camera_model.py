@@ -121,7 +121,8 @@ class CameraModel:
         if abs(self.P[0, 1]) > skew_limit or abs(self.P[1, 0]) > skew_limit:
             raise ValueError(f'P must have no skew: P[0, 1] = {self.P[0, 1]}, '
                              f'P[1, 0] = {self.P[1, 0]} (expected 0)')
-        orthogonality = np.abs(self.R @ self.R.T - np.eye(3)).max()
+        with np.errstate(over='ignore', invalid='ignore'):     # huge entries: inf, refused below
+            orthogonality = np.abs(self.R @ self.R.T - np.eye(3)).max()
         if orthogonality > _ROTATION_TOLERANCE or np.linalg.det(self.R) < 0.0:
             raise ValueError(f'R must be a rotation matrix: |R R^T - I| = {orthogonality:.3g}, '
                              f'det R = {np.linalg.det(self.R):.6g}')
@@ -313,7 +314,8 @@ def rectify_points(uv: npt.ArrayLike, model: CameraModel) -> np.ndarray:
         If `uv` does not have shape (N, 2).
 
     """
-    points = np.asarray(uv, dtype=np.float64)
+    with np.errstate(invalid='ignore'):        # a value float64 cannot hold becomes NaN
+        points = np.asarray(uv, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 2:
         raise ValueError(f'uv must have shape (N, 2), got {points.shape}')
     if points.shape[0] == 0:

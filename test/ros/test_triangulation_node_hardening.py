@@ -370,6 +370,9 @@ def test_drop_warnings_are_throttled_per_reason(harness, monkeypatch):
         def warn(self, text):
             logged.append(text)
         error = warn
+
+        def info(self, text):
+            pass                # the kernels' warm-up may report meanwhile
     monkeypatch.setattr(harness.node.reporter, 'logger', Logger())
     harness.node.reporter.drop('missing_field', 'a')
     harness.node.reporter.drop('missing_field', 'b')
