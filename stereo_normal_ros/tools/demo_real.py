@@ -110,8 +110,12 @@ def run(args):
     p90 = float(np.percentile(relative[correct], 90)) if correct.any() else math.nan
     share = wrong.sum() / max(judged.sum(), 1)
     depths = points[valid, 0]
-    print(f'matcher: {len(columns)} pairs from {counts.get("last_frame.features_a", "?")} / '
-          f'{counts.get("last_frame.features_b", "?")} features (ratio test dropped '
+    features_b = counts.get('last_frame.features_b', '?')
+    # The row search detects in the left image only and searches the right one's rows.
+    searched = 'left features, searched along the right rows' if str(features_b) == '0' else \
+        f'/ {features_b} features'
+    print(f'matcher: {len(columns)} pairs from {counts.get("last_frame.features_a", "?")} '
+          f'{searched} (ratio test dropped '
           f'{counts.get("last_frame.rejected_ratio", "?")}, cross-check '
           f'{counts.get("last_frame.rejected_cross_check", "?")}, refinement '
           f'{_refine_drops(counts)}), '

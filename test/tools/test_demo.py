@@ -171,6 +171,9 @@ def test_demo_real_runs_the_pipeline_on_the_real_pair(tmp_path):
     lines = result.stdout.splitlines()
     assert lines[0].startswith('demo --real: Middlebury 2014 Motorcycle (741x500')
     assert any(line.startswith('ground truth: ') for line in lines)
+    # The default detector finds features in the left image only and says so.
+    assert any(line.startswith('matcher: ') and 'left features, searched along the right rows'
+               in line for line in lines), text
     assert any(line.startswith('depth of correct matches vs ground truth: median relative '
                                'error') for line in lines)
     assert lines[-1].startswith('summary: PASSED')
