@@ -111,13 +111,20 @@ def test_demo_help_documents_the_timeout():
     assert f'(default: {demo.DEFAULT_TIMEOUT_S:g})' in text
 
 
+# A stand-in for a node ends on SIGINT as the node does, even where the suite
+# was started with SIGINT ignored (a background job of a shell): Python then
+# installs no KeyboardInterrupt handler, and the stop would wait for its kill.
+_SIGINT_DEFAULT = 'import signal; signal.signal(signal.SIGINT, signal.SIG_DFL)\n'
+
+
 def _fake_node(monkeypatch, code):
     """Make the demo start `code` instead of the node; return the started processes."""
     started = []
 
     def start(params_path, log_path, node_name):
         with open(log_path, 'wb') as log:
-            started.append(subprocess.Popen([sys.executable, '-c', code], stdout=log,
+            started.append(subprocess.Popen([sys.executable, '-c', _SIGINT_DEFAULT + code],
+                                            stdout=log,
                                             stderr=subprocess.STDOUT))
         return started[-1]
 
@@ -258,7 +265,8 @@ def test_a_pipeline_that_fails_half_way_up_stops_the_node_it_started(tmp_path, m
         if started:
             raise OSError('no second process today')
         # A stand-in for the first node that would otherwise outlive the failure.
-        started.append(real_popen([sys.executable, '-c', 'import time; time.sleep(60)'],
+        started.append(real_popen([sys.executable, '-c',
+                                   _SIGINT_DEFAULT + 'import time; time.sleep(60)'],
                                   **kwargs))
         return started[-1]
     monkeypatch.setattr(subprocess, 'Popen', popen)
