@@ -6,6 +6,7 @@ import argparse
 import os
 import pathlib
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -111,10 +112,15 @@ def test_demo_help_documents_the_timeout():
     assert f'(default: {demo.DEFAULT_TIMEOUT_S:g})' in text
 
 
-# A stand-in for a node ends on SIGINT as the node does, even where the suite
-# was started with SIGINT ignored (a background job of a shell): Python then
-# installs no KeyboardInterrupt handler, and the stop would wait for its kill.
-_SIGINT_DEFAULT = 'import signal; signal.signal(signal.SIGINT, signal.SIG_DFL)\n'
+def _sigint_default():
+    """
+    Give a node's stand-in SIGINT's default action before it starts.
+
+    The node ends on SIGINT at any instant; a stand-in started while the suite
+    itself has SIGINT ignored (a background job of a shell) would inherit
+    that, and the stop would wait for its kill.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _fake_node(monkeypatch, code):
@@ -123,9 +129,9 @@ def _fake_node(monkeypatch, code):
 
     def start(params_path, log_path, node_name):
         with open(log_path, 'wb') as log:
-            started.append(subprocess.Popen([sys.executable, '-c', _SIGINT_DEFAULT + code],
-                                            stdout=log,
-                                            stderr=subprocess.STDOUT))
+            started.append(subprocess.Popen([sys.executable, '-c', code], stdout=log,
+                                            stderr=subprocess.STDOUT,
+                                            preexec_fn=_sigint_default))
         return started[-1]
 
     monkeypatch.setattr(demo, '_start_node', start)
@@ -265,9 +271,8 @@ def test_a_pipeline_that_fails_half_way_up_stops_the_node_it_started(tmp_path, m
         if started:
             raise OSError('no second process today')
         # A stand-in for the first node that would otherwise outlive the failure.
-        started.append(real_popen([sys.executable, '-c',
-                                   _SIGINT_DEFAULT + 'import time; time.sleep(60)'],
-                                  **kwargs))
+        started.append(real_popen([sys.executable, '-c', 'import time; time.sleep(60)'],
+                                  preexec_fn=_sigint_default, **kwargs))
         return started[-1]
     monkeypatch.setattr(subprocess, 'Popen', popen)
     with pytest.raises(OSError, match='no second process'):
