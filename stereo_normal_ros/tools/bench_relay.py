@@ -14,7 +14,7 @@ import array
 import sys
 
 from stereo_normal_ros.tools.arguments import positive_int
-from stereo_normal_ros.tools.ros_env import configure_ros_environment
+from stereo_normal_ros.tools.ros_env import spin_until_interrupted
 
 
 DEFAULT_DEPTH = 10
@@ -64,22 +64,7 @@ def main(argv=None):
     parser.add_argument('--output', required=True)
     parser.add_argument('--depth', type=positive_int, default=DEFAULT_DEPTH)
     args = parser.parse_args(argv)
-    configure_ros_environment()
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
-    rclpy.init()
-    node = None
-    try:
-        node = _relay_node(args.input, args.output, args.depth)
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_until_interrupted(lambda: _relay_node(args.input, args.output, args.depth))
 
 
 if __name__ == '__main__':

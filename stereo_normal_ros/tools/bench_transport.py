@@ -172,23 +172,8 @@ def _relay_node() -> Any:
 
 def main() -> int:
     """Run the relay until SIGINT (as a subprocess of :func:`transport_floor`)."""
-    from stereo_normal_ros.tools.ros_env import configure_ros_environment
-    configure_ros_environment()
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
-    rclpy.init()
-    node = None
-    try:
-        node = _relay_node()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    from stereo_normal_ros.tools.ros_env import spin_until_interrupted
+    return spin_until_interrupted(_relay_node)
 
 
 if __name__ == '__main__':

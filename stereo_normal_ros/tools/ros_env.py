@@ -388,6 +388,33 @@ def shut_down_client(executor, node, context):
         context.try_shutdown()
 
 
+def spin_until_interrupted(make_node):
+    """
+    Run a bench's helper node in this process until SIGINT or a shutdown; return 0.
+
+    Keeps discovery on this machine (:func:`configure_ros_environment`),
+    initialises rclpy, spins the node ``make_node()`` returns, and cleans up
+    quietly however the spin ends. For the subprocesses the benches start
+    (the bare relays), shaped like the node's own entry point.
+    """
+    configure_ros_environment()
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init()
+    node = None
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
 def start_logged(arguments, log_path):
     """
     Start ``python <arguments>`` as a child of this tool, its output to ``log_path``.
