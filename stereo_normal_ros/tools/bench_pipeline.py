@@ -189,7 +189,7 @@ def through_pipeline(parameters_file: pathlib.Path, log_folder: pathlib.Path,
     dict
         ``pipeline``, ``frames``, ``received``, ``rate_hz``, ``p50_ms``,
         ``p99_ms``, ``max_ms`` and ``to_pairs_p50_ms`` (to the arrival of
-        ``keypoint_pairs``).
+        ``keypoint_pairs``, over the frames whose points arrived).
 
     """
     from rclpy.serialization import serialize_message
@@ -218,7 +218,9 @@ def through_pipeline(parameters_file: pathlib.Path, log_folder: pathlib.Path,
                             pipeline.image_pubs, serialized, arrived, frames, rate_hz, drain)
         latencies = [arrived[key] - start for key, start in sent.items() if key in arrived]
         clouds = pipeline.arrival['/keypoint_pairs']
-        to_pairs = [clouds[key] - start for key, start in sent.items() if key in clouds]
+        # Over the same frames as the latencies, so that the two medians compare.
+        to_pairs = [clouds[key] - start for key, start in sent.items()
+                    if key in clouds and key in arrived]
         pairs = [msg.width for msg in pipeline.received['/keypoint_pairs'].values()]
     finally:
         problems = pipeline.close()
