@@ -10,6 +10,7 @@ Both executables (``triangulation_node``, ``stereo_matcher_node``) call
 from collections.abc import Callable, Sequence
 import ctypes
 import ctypes.util
+import gc
 import os
 import signal
 import sys
@@ -21,8 +22,9 @@ import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-__all__ = ['GIL_SWITCH_INTERVAL_S', 'SPIN_TIMEOUT_S', 'hand_over_the_gil_quickly', 'linger',
-           'retain_freed_memory', 'route_warnings_to', 'run_node']
+__all__ = ['GIL_SWITCH_INTERVAL_S', 'SPIN_TIMEOUT_S', 'StartUpObjects',
+           'hand_over_the_gil_quickly', 'linger', 'retain_freed_memory', 'route_warnings_to',
+           'run_node']
 
 _LOG_THROTTLE_S = 5.0
 
@@ -73,6 +75,49 @@ def hand_over_the_gil_quickly(interval_s: float = GIL_SWITCH_INTERVAL_S) -> None
     :func:`run_node`).
     """
     sys.setswitchinterval(float(interval_s))
+
+
+class StartUpObjects:
+    """
+    Keep the objects of the start-up out of Python's full garbage collections.
+
+    A node process holds some 70,000 objects once rclpy, numpy, OpenCV and
+    numba are imported, and 50,000 more once the numba kernels are loaded.
+    Python's cyclic collector walks all of them in each full collection,
+    which it starts on its own every so often: 40-60 ms during which the
+    process holds the GIL and no message is taken, i.e. a frame late by
+    two frame periods. :func:`gc.freeze` after a collection moves the
+    objects alive then into a generation the collector never walks (their
+    reference counts still free them); a full collection then takes well
+    under a millisecond. Process-wide, so only :func:`run_node` uses it: once
+    the nodes are built (:meth:`freeze`), and once more when their
+    background kernel warm-ups are done (:meth:`freeze_when_warmed_up`,
+    called at every turn of the run loop; it looks at each node's
+    ``kernel_warm_up``; a reconfigured node warms up again). Each freeze
+    exempts what is alive at that moment; what is created after the last one
+    is collected as usual.
+    """
+
+    def __init__(self) -> None:
+        self._frozen_after: list[Any] = []
+
+    @staticmethod
+    def freeze() -> None:
+        """Collect what is garbage now, then exempt the rest from later collections."""
+        gc.collect()
+        gc.freeze()
+
+    def freeze_when_warmed_up(self, nodes: Sequence[Any]) -> None:
+        """Freeze once after each warm-up of the nodes' kernels ends (one per configure)."""
+        for node in nodes:
+            warm_up = getattr(node, 'kernel_warm_up', None)
+            if warm_up is None or warm_up.running \
+                    or any(warm_up is done for done in self._frozen_after):
+                continue
+            self._frozen_after = [w for w in self._frozen_after
+                                  if any(getattr(n, 'kernel_warm_up', None) is w for n in nodes)]
+            self._frozen_after.append(warm_up)
+            self.freeze()
 
 
 def route_warnings_to(logger: Any) -> None:
@@ -134,7 +179,8 @@ def run_node(make_node: Callable[[], Any], node_name: str, *, args: Sequence[str
 
     Process-wide first: :func:`retain_freed_memory` and
     :func:`hand_over_the_gil_quickly`. Then ``rclpy.init``, ``make_node()``,
-    spin until a signal or the node's
+    ``prepare``, the start-up's objects frozen out of garbage collections
+    (:class:`StartUpObjects`, again once the kernels are warm), spin until a signal or the node's
     lifecycle ``shutdown`` (``node.finalized``), then destroy and shut down. SIGINT
     and SIGTERM never raise KeyboardInterrupt: they end the loop within
     :data:`SPIN_TIMEOUT_S`, and the node is destroyed while its context is
@@ -181,6 +227,8 @@ def run_node(make_node: Callable[[], Any], node_name: str, *, args: Sequence[str
         route_warnings_to(nodes[0].get_logger())
         if prepare is not None and not interrupts.count:
             prepare(node)
+        start_up = StartUpObjects()
+        start_up.freeze()
         if rclpy.ok() and not interrupts.count:
             executor = SingleThreadedExecutor()
             for each in nodes:
@@ -190,6 +238,7 @@ def run_node(make_node: Callable[[], Any], node_name: str, *, args: Sequence[str
                 return any(getattr(each, 'finalized', False) for each in nodes)
             while rclpy.ok() and not interrupts.count and not finalized():
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+                start_up.freeze_when_warmed_up(nodes)
             if finalized():
                 linger(executor, _FINALIZED_LINGER_S)
     except (KeyboardInterrupt, ExternalShutdownException):

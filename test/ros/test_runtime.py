@@ -1,6 +1,6 @@
 # SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
 # SPDX-License-Identifier: Apache-2.0
-"""run_node's process-wide settings: the GIL changes hands within its short interval."""
+"""run_node's process-wide settings: the GIL's short interval, the frozen start-up."""
 
 import sys
 
@@ -30,3 +30,67 @@ def test_hand_over_the_gil_quickly_takes_an_interval():
         assert sys.getswitchinterval() == 0.002
     finally:
         sys.setswitchinterval(before)
+
+
+class _WarmUp:
+    """A node's kernel warm-up as run_node sees it: running until told otherwise."""
+
+    def __init__(self):
+        self.running = True
+
+
+def test_run_node_freezes_the_start_up_and_again_after_the_kernel_warm_up():
+    import gc
+    import rclpy.node
+
+    class Node(rclpy.node.Node):
+        turns = 0
+
+        def __init__(self):
+            super().__init__('run_node_freeze_probe')
+            self.kernel_warm_up = _WarmUp()
+            self.frozen = []
+
+        @property
+        def finalized(self):
+            # Read by the run loop at each turn: the warm-up ends at the
+            # third, the node at the sixth.
+            Node.turns += 1
+            self.frozen.append(gc.get_freeze_count())
+            if Node.turns == 3:
+                self.kernel_warm_up.running = False
+                self.late = [[] for _ in range(1000)]   # alive when the warm-up ends
+            if Node.turns == 4:
+                self.later = [[] for _ in range(1000)]  # created after
+            return Node.turns >= 6
+    made = []
+
+    def make_node():
+        made.append(Node())
+        return made[0]
+    gc.unfreeze()
+    interval = sys.getswitchinterval()
+    try:
+        assert runtime.run_node(make_node, 'probe', args=[]) == 0
+        frozen = made[0].frozen
+        # Frozen before the first turn; the objects alive when the warm-up
+        # ended frozen too, once: those created later are not.
+        assert frozen[0] > 10000
+        assert frozen[3] >= frozen[2] + 1000
+        assert frozen[5] < frozen[3] + 1000
+    finally:
+        gc.unfreeze()
+        sys.setswitchinterval(interval)
+
+
+def test_a_frozen_start_up_is_out_of_the_collector_s_walk():
+    import gc
+    alive = [[[] for _ in range(10)] for _ in range(20000)]
+    try:
+        walked = len(gc.get_objects())
+        runtime.StartUpObjects.freeze()
+        # What a full collection walks: no longer the 220,000 objects alive.
+        assert len(gc.get_objects()) < walked - 10 * len(alive)
+        assert gc.get_freeze_count() >= 11 * len(alive)
+    finally:
+        gc.unfreeze()
