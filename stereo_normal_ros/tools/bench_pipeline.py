@@ -28,7 +28,10 @@ restamped per frame before the clock starts (the driver's work, like
 filling them), and the timing starts once both nodes' numba kernels serve
 (they compile or load in the background, the numpy kernels matching
 meanwhile), after a few frames more; so does the compute's. Every process
-runs with the launch files' default transports: the shipped Fast DDS profile
+keeps freed memory for reuse, as the nodes' processes do
+(:func:`stereo_normal_ros.ros.runtime.retain_freed_memory`: without it, each
+2.7 MB image is copied into freshly mapped pages, about 3 ms per copy on a
+2-core VM), and runs with the launch files' default transports: the shipped Fast DDS profile
 (``config/fastdds_large_images.xml``), unless ``--fastdds-profile`` names
 another or '' (none). The ratios of the pipelines' percentiles to the compute
 median are the transport's and the executor's share; the targets at
@@ -278,11 +281,16 @@ def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
     """
     import cv2
     from stereo_normal_ros.ros.images import array_to_image
+    from stereo_normal_ros.ros.runtime import retain_freed_memory
     from stereo_normal_ros.tools.bench_transport import transport_floor
     from stereo_normal_ros.tools.real_pipeline import camera_infos, write_parameters
     from stereo_normal_ros.tools.ros_env import configure_ros_environment, DDS_PROFILE_VARIABLE
 
     configure_ros_environment()
+    # This process is the camera driver (and runs the compute): it keeps
+    # freed memory for reuse as the nodes' processes do (ros/runtime.py), so
+    # that its publishes do not page-fault fresh buffers for every image.
+    retain_freed_memory()
     profile = os.environ.get(DDS_PROFILE_VARIABLE, '')
     result: Dict[str, list] = {'compute': [], 'latency': [], 'pipeline_ratios': []}
     for left, right, calibration, matcher_settings in frame_sets:

@@ -395,16 +395,22 @@ def spin_until_interrupted(make_node):
     Keeps discovery on this machine (:func:`configure_ros_environment`),
     initialises rclpy, spins the node ``make_node()`` returns, and cleans up
     quietly however the spin ends. For the subprocesses the benches start
-    (the bare relays), shaped like the node's own entry point.
+    (the bare relays), shaped like the node's own entry point, with its
+    process-wide settings (:func:`stereo_normal_ros.ros.runtime.run_node`):
+    freed memory kept for reuse and the start-up's objects frozen, so that
+    a relay, the floor under a node, does not pay costs the node does not.
     """
     configure_ros_environment()
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from stereo_normal_ros.ros.runtime import retain_freed_memory, StartUpObjects
 
+    retain_freed_memory()
     rclpy.init()
     node = None
     try:
         node = make_node()
+        StartUpObjects.freeze()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
