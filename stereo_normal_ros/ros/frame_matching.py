@@ -12,10 +12,12 @@ nearest stamp within ``sync_tolerance_s``
 and hands the newest complete set to a worker thread
 (:class:`stereo_normal_ros.ros.frame_worker.NewestWorker`: a set waiting
 while another is matched is replaced by a newer one, counted as
-``frames_skipped``). The worker decodes (:mod:`.compressed`), rectifies
-(:mod:`.rectification`) and detects features in every image at once
-(OpenCV releases the GIL), matches
-the triangulating pair along its epipolar lines
+``frames_skipped``). Each image is decoded (:mod:`.compressed`), rectified
+(:mod:`.rectification`) and its features detected in the detection threads
+(OpenCV and numba release the GIL): as soon as it arrives while the worker
+idles (:mod:`.early_features`: the set's first images are done by the time
+its last one arrives), else when its set is matched. The worker matches the
+triangulating pair along its epipolar lines
 (:mod:`stereo_normal_ros.core.matching`) and, with three or more cameras,
 the pair's first camera against each other one; it hands the clouds to the
 ``publish`` callables the node gave and reports its counters for
@@ -37,6 +39,7 @@ from stereo_normal_ros.core.matching import (
 from stereo_normal_ros.ros.camera_model import camera_model_from_info
 from stereo_normal_ros.ros.cdr import ImageReader
 from stereo_normal_ros.ros.compressed import compressed_to_gray, CompressedImageError
+from stereo_normal_ros.ros.early_features import EarlyFeatures
 from stereo_normal_ros.ros.frame_worker import NewestWorker
 from stereo_normal_ros.ros.images import image_to_gray, ImageFormatError
 from stereo_normal_ros.ros.matcher_config import image_topic, MATCHER_SETTINGS, MatcherNodeConfig
@@ -53,6 +56,11 @@ __all__ = ['CameraInfoSizeError', 'FrameMatcher', 'PAIR_FIELDS', 'track_settings
 #: Fields of ``keypoint_pairs``: the triangulation node's four, then the
 #: match's descriptor distance and Lowe ratio.
 PAIR_FIELDS = KEYPOINT_PAIR_FIELDS + ('score', 'ratio')
+
+
+def _stamp_ns(msg: Any) -> int:
+    stamp = msg.header.stamp
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 class CameraInfoSizeError(ValueError):
@@ -154,6 +162,7 @@ class FrameMatcher:
         self._pool = ThreadPoolExecutor(
             max_workers=max(1, min(len(self._names), os.cpu_count() or 1)),
             thread_name_prefix='detect')
+        self._early = EarlyFeatures(self._pool, self._front_half)
         self.set_config(config)
         self.worker = NewestWorker(
             lambda frames: reporter.guarded(self._on_frame_set, frames), self._on_skip,
@@ -168,6 +177,9 @@ class FrameMatcher:
             self._pair_sync = ExactTimeSynchronizer(pair, self._sync_queue_size)
             self._pair_waiting = {}
         self._matchers = {camera: StereoMatcher(config.matcher) for camera in self._names}
+        # What a frame is matched with, replaced at once: an image's early
+        # front half is used only with the settings it was computed with.
+        self._settings = (config, self._matchers)
         self._track_settings = track_settings(config)
         self._check_rig()
 
@@ -206,6 +218,7 @@ class FrameMatcher:
         """
         self.closing = True
         self.worker.close(wait=wait)
+        self._early.clear()
         self._pool.shutdown(wait=wait, cancel_futures=True)
 
     def restart_sync(self) -> None:
@@ -215,6 +228,7 @@ class FrameMatcher:
             self._pair_sync.restart()
         self._pair_waiting = {}
         self._pair_done = None
+        self._early.clear()
 
     # -- inputs -----------------------------------------------------------
 
@@ -252,6 +266,9 @@ class FrameMatcher:
         stamp_ns = sec * 1_000_000_000 + nanosec
         self.stream.arrived(camera, stamp_ns)
         self.arrivals.arrived(camera, sec + 1e-9 * nanosec)
+        if self.worker.idle_now and self._detects(camera) and (
+                not self.rectifiers or self.rectifiers[camera].maps is not None):
+            self._early.start(camera, stamp_ns, msg, self._settings)
         if self._approximate:
             sets = cast(ApproximateTimeSynchronizer, self.sync).add(camera, stamp_ns, msg)
         else:
@@ -314,6 +331,18 @@ class FrameMatcher:
             gray = maps.remap(gray)
         return gray
 
+    def _detects(self, camera: str) -> bool:
+        """Whether a camera's features are matched: the pair's, and every camera's for tracks."""
+        return self._publish_tracks is not None or camera in self.config.triangulation_pair
+
+    def _front_half(self, camera: str, msg: Any, settings: tuple, detect: bool = True) -> tuple:
+        """Return ``(grey image or its error, features or None)`` of one camera's image."""
+        config, matchers = settings
+        gray = self._to_gray(camera, msg, config.mono16_bit_depth)
+        if isinstance(gray, Exception) or not detect:
+            return gray, None
+        return gray, matchers[camera].detect(gray)
+
     def _on_frame_set(self, frames: Mapping[str, Any]) -> None:
         try:
             self._match_set(frames)
@@ -324,12 +353,25 @@ class FrameMatcher:
 
     def _match_set(self, frames: Mapping[str, Any]) -> None:
         started = time.perf_counter()
-        config = self.config
-        depth = config.mono16_bit_depth
+        settings = self._settings
+        config, matchers = settings
         # A set of the pair alone (another camera silent) has no tracks.
         present = tuple(camera for camera in self._names if camera in frames)
-        gray = dict(zip(present, self._pool.map(
-            lambda camera: self._to_gray(camera, frames[camera], depth), present)))
+        left, right = config.triangulation_pair
+        tracks = self._publish_tracks is not None and len(present) == len(self._names)
+        cameras = self._names if tracks else (left, right)
+        # The images' front halves started as they arrived, where they were;
+        # the others' now, in parallel (OpenCV and numba release the GIL).
+        early = {camera: self._early.take(camera, _stamp_ns(frames[camera]), settings)
+                 for camera in present}
+        late = [camera for camera in present if early[camera] is None]
+        halves = dict(zip(late, self._pool.map(
+            lambda camera: self._front_half(camera, frames[camera], settings,
+                                            camera in cameras), late)))
+        for camera, future in early.items():
+            if future is not None:
+                halves[camera] = future.result()
+        gray = {camera: halves[camera][0] for camera in present}
         for camera, image in gray.items():
             if isinstance(image, Exception):
                 self._reporter.drop(getattr(image, 'reason', 'internal_error'),
@@ -340,12 +382,8 @@ class FrameMatcher:
             text = ', '.join(f'{c} {s[1]}x{s[0]}' for c, s in sizes.items())
             self._reporter.drop('mismatched_size', f"the cameras' images differ in size: {text}")
             return
-        left, right = config.triangulation_pair
-        tracks = self._publish_tracks is not None and len(present) == len(self._names)
-        cameras = self._names if tracks else (left, right)
-        matchers = self._matchers
-        features = dict(zip(cameras, self._pool.map(
-            lambda camera: matchers[camera].detect(gray[camera]), cameras)))
+        features = {camera: halves[camera][1] if halves[camera][1] is not None
+                    else matchers[camera].detect(gray[camera]) for camera in cameras}
         matches = matchers[left].match(
             gray[left], gray[right], features_a=features[left], features_b=features[right],
             direction=config.pair_direction)
@@ -378,6 +416,7 @@ class FrameMatcher:
             self._tracks(header, features, matches)
         self._last = dict(matches.counts)
         self._last['milliseconds'] = round(1e3 * (time.perf_counter() - started), 2)
+        self._last['cameras_started_early'] = sum(f is not None for f in early.values())
 
     def _tracks(self, header: Header, features: Mapping[str, Features],
                 matches: PairMatches) -> None:

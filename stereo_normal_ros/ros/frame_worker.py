@@ -62,6 +62,11 @@ class NewestWorker:
         if skipped:
             self._on_skip()
 
+    @property
+    def idle_now(self) -> bool:
+        """Whether nothing is being worked on or waiting, at this moment."""
+        return not self.busy and not self._has_waiting
+
     def idle(self, timeout: float | None = None) -> bool:
         """Wait until nothing is waiting or being worked on; return whether so."""
         with self._condition:
