@@ -366,7 +366,13 @@ def _check_node_options():
         # The parameter file, then the lifecycle's and the clock's, then the caller's.
         'parameters': "[LaunchConfiguration('params_file'), lifecycle, *parameters]",
         'ros_arguments': "['--log-level', LaunchConfiguration('log_level')]",
-        'output': "'screen'"}
+        'output': "'screen'",
+        # A node that a Ctrl-C missed gets SIGTERM after 1 s, not launch's 5 s; still
+        # launch's own sigterm_timeout:=S on the command line.
+        'sigterm_timeout':
+            "LaunchConfiguration('sigterm_timeout', default=str(SIGTERM_TIMEOUT_S))"}
+    from stereo_normal_ros.ros import launch_args
+    assert launch_args.SIGTERM_TIMEOUT_S == 1.0
     [lifecycle] = [n.value for n in ast.walk(function) if isinstance(n, ast.Assign)
                    and ast.unparse(n.targets[0]) == 'lifecycle']
     assert [ast.literal_eval(k) for k in lifecycle.keys] == ['use_sim_time', 'autostart']

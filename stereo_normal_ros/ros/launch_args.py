@@ -19,10 +19,14 @@ import it from the installed package, beside the nodes' own modules.
 import os
 from typing import Any
 
-__all__ = ['LIFECYCLE_ARGUMENTS', 'lifecycle_arguments', 'node_options', 'with_fastdds_profile']
+__all__ = ['LIFECYCLE_ARGUMENTS', 'SIGTERM_TIMEOUT_S', 'lifecycle_arguments', 'node_options',
+           'with_fastdds_profile']
 
 #: The arguments every launch file of the package takes first, in this order.
 LIFECYCLE_ARGUMENTS = ('params_file', 'namespace', 'use_sim_time', 'autostart', 'log_level')
+
+#: How long launch waits after a Ctrl-C before it sends a node SIGTERM, s (launch's own: 5).
+SIGTERM_TIMEOUT_S = 1.0
 
 
 def _shared(*parts: str) -> str:
@@ -80,7 +84,19 @@ def node_options(*parameters: Any) -> dict[str, Any]:
     ``namespace``; ``parameters``: the ``params_file``, then ``use_sim_time``
     and ``autostart`` typed as the nodes declare them (bool), then
     `parameters`; ``ros_arguments``: the ``log_level``; ``output``: the
-    screen.
+    screen; ``sigterm_timeout``: :data:`SIGTERM_TIMEOUT_S` (launch's
+    ``sigterm_timeout:=S`` still sets it).
+
+    On a terminal's Ctrl-C, ``ros2 launch`` sends its processes no SIGINT
+    of its own (the terminal signalled them) and a SIGTERM once
+    ``sigterm_timeout`` has passed. A Ctrl-C that comes while launch is
+    starting the nodes misses those it starts after it, and one during a
+    node's interpreter start-up (before the package's first instruction) can
+    be lost in Python's own import machinery: such a node would run on for
+    launch's 5 s. The nodes take SIGTERM as they take SIGINT and end well
+    within a second of either (0.64 s the slowest of the sigint-probe's runs
+    at a load of 3-7), so escalating after 1 s ends those about a second
+    after the Ctrl-C and changes nothing for the others.
     """
     from launch.substitutions import LaunchConfiguration
     from launch_ros.parameter_descriptions import ParameterValue
@@ -92,6 +108,7 @@ def node_options(*parameters: Any) -> dict[str, Any]:
         'parameters': [LaunchConfiguration('params_file'), lifecycle, *parameters],
         'ros_arguments': ['--log-level', LaunchConfiguration('log_level')],
         'output': 'screen',
+        'sigterm_timeout': LaunchConfiguration('sigterm_timeout', default=str(SIGTERM_TIMEOUT_S)),
     }
 
 
