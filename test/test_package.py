@@ -370,7 +370,9 @@ def _check_node_options():
         # A node that a Ctrl-C missed gets SIGTERM after 1 s, not launch's 5 s; still
         # launch's own sigterm_timeout:=S on the command line.
         'sigterm_timeout':
-            "LaunchConfiguration('sigterm_timeout', default=str(SIGTERM_TIMEOUT_S))"}
+            "LaunchConfiguration('sigterm_timeout', default=str(SIGTERM_TIMEOUT_S))",
+        # The launch's pid (the launch file runs in it): a node it leaves behind ends.
+        'additional_env': '{LAUNCH_PID_VARIABLE: str(os.getpid())}'}
     from stereo_normal_ros.ros import launch_args
     assert launch_args.SIGTERM_TIMEOUT_S == 1.0
     [lifecycle] = [n.value for n in ast.walk(function) if isinstance(n, ast.Assign)

@@ -19,14 +19,18 @@ import it from the installed package, beside the nodes' own modules.
 import os
 from typing import Any
 
-__all__ = ['LIFECYCLE_ARGUMENTS', 'SIGTERM_TIMEOUT_S', 'lifecycle_arguments', 'node_options',
-           'with_fastdds_profile']
+__all__ = ['LAUNCH_PID_VARIABLE', 'LIFECYCLE_ARGUMENTS', 'SIGTERM_TIMEOUT_S',
+           'lifecycle_arguments', 'node_options', 'with_fastdds_profile']
 
 #: The arguments every launch file of the package takes first, in this order.
 LIFECYCLE_ARGUMENTS = ('params_file', 'namespace', 'use_sim_time', 'autostart', 'log_level')
 
 #: How long launch waits after a Ctrl-C before it sends a node SIGTERM, s (launch's own: 5).
 SIGTERM_TIMEOUT_S = 1.0
+
+#: The environment variable that gives each node the pid of the ``ros2 launch`` process
+#: (:func:`node_options`): a node ends when that process is gone (ros/runtime.py).
+LAUNCH_PID_VARIABLE = 'STEREO_NORMAL_ROS_LAUNCH_PID'
 
 
 def _shared(*parts: str) -> str:
@@ -85,7 +89,9 @@ def node_options(*parameters: Any) -> dict[str, Any]:
     and ``autostart`` typed as the nodes declare them (bool), then
     `parameters`; ``ros_arguments``: the ``log_level``; ``output``: the
     screen; ``sigterm_timeout``: :data:`SIGTERM_TIMEOUT_S` (launch's
-    ``sigterm_timeout:=S`` still sets it).
+    ``sigterm_timeout:=S`` still sets it); ``additional_env``:
+    :data:`LAUNCH_PID_VARIABLE`, this process's pid (the launch file runs in
+    the ``ros2 launch`` process).
 
     On a terminal's Ctrl-C, ``ros2 launch`` sends its processes no SIGINT
     of its own (the terminal signalled them) and a SIGTERM once
@@ -97,6 +103,11 @@ def node_options(*parameters: Any) -> dict[str, Any]:
     within a second of either (0.64 s the slowest of the sigint-probe's runs
     at a load of 3-7), so escalating after 1 s ends those about a second
     after the Ctrl-C and changes nothing for the others.
+
+    The same Ctrl-C can also end ``ros2 launch`` itself while a node it had
+    just spawned is not yet in its books: launch exits and nobody would stop
+    that node. Given the launch's pid, the node's run loop sees that the
+    process is gone and shuts the node down as after a signal.
     """
     from launch.substitutions import LaunchConfiguration
     from launch_ros.parameter_descriptions import ParameterValue
@@ -109,6 +120,7 @@ def node_options(*parameters: Any) -> dict[str, Any]:
         'ros_arguments': ['--log-level', LaunchConfiguration('log_level')],
         'output': 'screen',
         'sigterm_timeout': LaunchConfiguration('sigterm_timeout', default=str(SIGTERM_TIMEOUT_S)),
+        'additional_env': {LAUNCH_PID_VARIABLE: str(os.getpid())},
     }
 
 

@@ -7,7 +7,7 @@ Both executables (``triangulation_node``, ``stereo_matcher_node``) call
 :func:`run_node` from their ``main()``.
 """
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 import ctypes
 import ctypes.util
 import gc
@@ -21,6 +21,8 @@ import warnings
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
+
+from stereo_normal_ros.ros.launch_args import LAUNCH_PID_VARIABLE
 
 __all__ = ['GIL_SWITCH_INTERVAL_S', 'SPIN_TIMEOUT_S', 'StartUpObjects',
            'hand_over_the_gil_quickly', 'linger', 'retain_freed_memory', 'route_warnings_to',
@@ -165,6 +167,52 @@ SPIN_TIMEOUT_S = 0.1
 _FINALIZED_LINGER_S = 1.0
 
 
+class _Launch:
+    """
+    The ``ros2 launch`` process that started the node, when a launch file of the package did.
+
+    The launch files give each node the launch's pid in
+    :data:`~stereo_normal_ros.ros.launch_args.LAUNCH_PID_VARIABLE`. A Ctrl-C
+    that lands while launch spawns the nodes can end launch (its own
+    ``KeyboardInterrupt``) and leave a node it had just started outside its
+    books, with nobody to stop it. :meth:`gone` tells the run loop that the
+    launch has exited: its process no longer exists or, for a node it
+    started itself (not through a ``prefix`` such as gdb), the node has a new
+    parent (which also tells while the exited launch is not yet reaped).
+    Without the variable (``ros2 run``, a shell, the tools) nothing is
+    watched.
+    """
+
+    def __init__(self, environment: Mapping[str, str] = os.environ) -> None:
+        try:
+            pid = int(environment.get(LAUNCH_PID_VARIABLE, ''))
+        except ValueError:
+            pid = 0
+        self.pid = pid if pid > 1 else None
+        self._child = self.pid is not None and os.getppid() == self.pid
+        self._next_look = 0.0
+        self.exited = False
+
+    def gone(self) -> bool:
+        """Return whether the launch has exited (a system call at most every SPIN_TIMEOUT_S)."""
+        if self.pid is None or self.exited:
+            return self.exited
+        now = time.monotonic()
+        if now < self._next_look:
+            return False
+        self._next_look = now + SPIN_TIMEOUT_S
+        if self._child and os.getppid() != self.pid:
+            self.exited = True
+        else:
+            try:
+                os.kill(self.pid, 0)
+            except ProcessLookupError:
+                self.exited = True
+            except OSError:     # PermissionError: it exists
+                pass
+        return self.exited
+
+
 def linger(executor: Executor, seconds: float) -> None:
     """Spin ``executor`` for ``seconds`` more (rclpy's answers on their way out)."""
     deadline = time.monotonic() + seconds
@@ -185,7 +233,9 @@ def run_node(make_node: Callable[[], Any], node_name: str, *, args: Sequence[str
     and SIGTERM never raise KeyboardInterrupt: they end the loop within
     :data:`SPIN_TIMEOUT_S`, and the node is destroyed while its context is
     still valid (see :class:`_Interrupts`); one while rclpy initialises or
-    the node is built ends the process at once with exit code 0. A
+    the node is built ends the process at once with exit code 0. Under a
+    launch file of the package the loop also ends when the ``ros2 launch``
+    process has exited (see :class:`_Launch`). A
     ``ValueError`` from ``make_node`` is a configuration mistake: one line
     on stderr and exit code 1.
 
@@ -211,6 +261,7 @@ def run_node(make_node: Callable[[], Any], node_name: str, *, args: Sequence[str
     retain_freed_memory()
     hand_over_the_gil_quickly()
     interrupts = _Interrupts()
+    launch = _Launch()
     # Replaces the executables' early handlers (ros/executables.py): from
     # here on a signal is a shutdown of whatever exists.
     signal.signal(signal.SIGINT, interrupts)
@@ -236,11 +287,14 @@ def run_node(make_node: Callable[[], Any], node_name: str, *, args: Sequence[str
 
             def finalized():
                 return any(getattr(each, 'finalized', False) for each in nodes)
-            while rclpy.ok() and not interrupts.count and not finalized():
+            while rclpy.ok() and not interrupts.count and not finalized() and not launch.gone():
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
                 start_up.freeze_when_warmed_up(nodes)
             if finalized():
                 linger(executor, _FINALIZED_LINGER_S)
+            elif launch.exited:
+                nodes[0].get_logger().warn(
+                    f'the ros2 launch process (pid {launch.pid}) has exited: shutting down')
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as exc:

@@ -1,10 +1,13 @@
 # SPDX-FileCopyrightText: 2026 stereo_normal_ros contributors
 # SPDX-License-Identifier: Apache-2.0
-"""run_node's process-wide settings: the GIL's short interval, the frozen start-up."""
+"""run_node's process-wide settings: the GIL's short interval, the frozen start-up, the launch."""
 
+import subprocess
 import sys
 
 from stereo_normal_ros.ros import runtime
+from stereo_normal_ros.ros.launch_args import LAUNCH_PID_VARIABLE
+from waiting import wait_until
 
 
 def test_run_node_shortens_the_gil_switch_interval(capsys):
@@ -94,3 +97,29 @@ def test_a_frozen_start_up_is_out_of_the_collector_s_walk():
         assert gc.get_freeze_count() >= 11 * len(alive)
     finally:
         gc.unfreeze()
+
+
+def _stand_in():
+    """Return a process standing in for ``ros2 launch`` (it waits until killed)."""
+    return subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(600)'])
+
+
+def test_without_a_launch_pid_nothing_is_watched():
+    for environment in ({}, {LAUNCH_PID_VARIABLE: ''}, {LAUNCH_PID_VARIABLE: 'x'},
+                        {LAUNCH_PID_VARIABLE: '1'}):
+        launch = runtime._Launch(environment)
+        assert launch.pid is None and not launch.gone(), environment
+
+
+def test_the_launch_is_gone_once_its_process_has_exited():
+    stand_in = _stand_in()
+    try:
+        launch = runtime._Launch({LAUNCH_PID_VARIABLE: str(stand_in.pid)})
+        assert launch.pid == stand_in.pid
+        assert not launch.gone()
+    finally:
+        stand_in.kill()
+        stand_in.wait()
+    # It looks at most every SPIN_TIMEOUT_S; then it sees the process gone.
+    wait_until(launch.gone, 'the exited launch seen as gone')
+    assert launch.exited and launch.gone()

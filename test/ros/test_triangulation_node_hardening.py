@@ -19,6 +19,7 @@ from ros_harness import (
     camera_info, CONFIG, Harness, keypoint_cloud, LEFT, pixels, RIGHT, scene, TOP)
 from std_msgs.msg import Header
 from stereo_normal_ros.ros.camera_model import camera_model_from_info
+from stereo_normal_ros.ros.launch_args import LAUNCH_PID_VARIABLE
 from stereo_normal_ros.ros.parameter_file import load_node_parameters
 from stereo_normal_ros.ros.pointcloud import make_point_cloud
 from stereo_normal_ros.ros.reference_marks import screen_marks, SYNC_OBSERVATIONS_FILE_BYTES
@@ -422,12 +423,13 @@ def test_numpy_warnings_go_to_the_ros_logger():
 # Signals
 # --------------------------------------------------------------------------
 
-def _start_node(extra=(), module='stereo_normal_ros.ros.triangulation_node', up=b'triangulating'):
+def _start_node(extra=(), module='stereo_normal_ros.ros.triangulation_node', up=b'triangulating',
+                env=None):
     """Start a node in a process group of its own; return it once it is up."""
     process = subprocess.Popen(
         [sys.executable, '-m', module, '--ros-args', '--params-file',
          str(CONFIG), *extra], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        start_new_session=True)
+        start_new_session=True, env=env)
     lines = []
     for line in process.stdout:
         lines.append(line)
@@ -462,6 +464,41 @@ def test_the_matcher_node_also_exits_cleanly_on_two_sigints():
     text = out.decode('utf-8', 'replace')
     assert process.returncode == 0, text
     assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text
+
+
+#: How soon a node ends once its launch has exited. Its run loop looks every 0.1 s and the
+#: node shuts down well within a second (0.64 s the slowest of the sigint-probe's runs
+#: under load); without the watch it never ends.
+LAUNCH_EXIT_LIMIT_S = 10.0
+
+
+@pytest.mark.parametrize('module, up', [
+    ('stereo_normal_ros.ros.triangulation_node', b'triangulating'),
+    ('stereo_normal_ros.ros.matcher_node', b'matching')])
+def test_a_node_ends_when_the_launch_that_started_it_has_exited(module, up):
+    # A Ctrl-C during ros2 launch's start-up can end launch and leave behind a node it
+    # had just spawned; the launch files give each node the launch's pid.
+    stand_in = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(600)'])
+    process = None
+    try:
+        process = _start_node(module=module, up=up, env=dict(
+            os.environ, **{LAUNCH_PID_VARIABLE: str(stand_in.pid)}))
+        stand_in.kill()
+        stand_in.wait()
+        try:
+            out, _ = process.communicate(timeout=LAUNCH_EXIT_LIMIT_S)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f'still running {LAUNCH_EXIT_LIMIT_S:g} s after its launch exited')
+    finally:
+        for each in (stand_in, process):
+            if each is not None and each.poll() is None:
+                each.kill()
+                each.communicate()
+    text = (process.started_output + out).decode('utf-8', 'replace')
+    assert process.returncode == 0, text
+    assert f'the ros2 launch process (pid {stand_in.pid}) has exited: shutting down' in text
+    assert 'shutting down; counts' in text
+    assert 'Traceback' not in text, text
 
 
 def test_sigterm_exits_cleanly():
