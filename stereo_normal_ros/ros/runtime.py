@@ -9,7 +9,6 @@ Both executables (``triangulation_node``, ``stereo_matcher_node``) call
 
 from collections.abc import Callable, Mapping, Sequence
 import ctypes
-import ctypes.util
 import gc
 import os
 import signal
@@ -49,8 +48,8 @@ def retain_freed_memory(mmap_threshold: int = 32 * 2 ** 20,
     (False where the C library is not glibc).
     """
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6')
-        mallopt = libc.mallopt
+        # The process's own symbols: the C library it runs on (no ldconfig run).
+        mallopt = ctypes.CDLL(None).mallopt
     except (OSError, AttributeError):
         return False
     return bool(mallopt(_M_MMAP_THRESHOLD, int(mmap_threshold))) and \
