@@ -34,7 +34,7 @@ _STAMP = struct.Struct('<iI')
 def timed_frames(spin_once: Callable[[float], object], publishers: Mapping[str, Any],
                  serialized: Mapping[str, bytes], arrived: Mapping[tuple, float],
                  frames: int, rate_hz: float, drain: Callable[[Callable[[], bool]], object],
-                 ) -> dict:
+                 already_sent: int = 0) -> dict:
     """
     Publish ``frames`` frames at ``rate_hz``; return ``{(sec, nanosec): first publish time}``.
 
@@ -42,7 +42,8 @@ def timed_frames(spin_once: Callable[[float], object], publishers: Mapping[str, 
     (:func:`stereo_normal_ros.tools.bench_pipeline.restamped`) before the
     clock starts; ``arrived``: ``{(sec, nanosec): perf_counter time}`` the
     caller's subscription fills while ``spin_once(timeout_s)`` spins;
-    ``drain(predicate)`` spins until every frame is in or gives up.
+    ``drain(predicate)`` spins until every frame is in or gives up. ``already_sent``:
+    the frames sent before these (their stamps come first).
     """
     from stereo_normal_ros.tools.bench_pipeline import restamped
     period = 1.0 / rate_hz
@@ -53,7 +54,7 @@ def timed_frames(spin_once: Callable[[float], object], publishers: Mapping[str, 
         # Spinning returns at each callback: the answers are taken as they come.
         while (now := time.perf_counter()) < due:
             spin_once(due - now)
-        key = divmod((frame + 1) * 10 ** 7 + 10 ** 9, 10 ** 9)
+        key = divmod((already_sent + frame + 1) * 10 ** 7 + 10 ** 9, 10 ** 9)
         frame_bytes = {name: restamped(data, key) for name, data in serialized.items()}
         sent[key] = time.perf_counter()
         for name, data in frame_bytes.items():

@@ -61,7 +61,8 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     assert [row['target_ratio'] for row in result['ratios']] == [2.5, None]
     # The pipelines, with the launch files' default transports, against their compute.
     [compute] = result['compute']
-    assert compute['size'] == '741x500' and compute['frames'] == 3 and compute['pairs'] > 300
+    # Each pipeline's frames interleaved with as many compute frames: 3 and 3.
+    assert compute['size'] == '741x500' and compute['frames'] == 6 and compute['pairs'] > 300
     assert 0 < compute['p50_ms'] <= compute['p99_ms'] <= compute['max_ms']
     assert [row['pipeline'] for row in result['latency']] == [
         'two processes', 'one process', 'transport only']
@@ -81,7 +82,9 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     assert result['latency'][0]['to_pairs_p50_ms'] <= result['latency'][0]['p50_ms']
     for row, latency in zip(result['pipeline_ratios'], result['latency']):
         assert row['pipeline'] == latency['pipeline']
-        assert row['p50_over_compute'] == pytest.approx(latency['p50_ms'] / compute['p50_ms'])
+        assert row['p50_over_compute'] == pytest.approx(
+            latency['p50_ms'] / latency['compute_p50_ms'])
+        assert 0 < latency['compute_p50_ms'] <= compute['max_ms']
         assert row['targets_met'] == {}       # judged at 1280x720 only
 
 
