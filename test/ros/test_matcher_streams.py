@@ -220,7 +220,9 @@ def test_right_stamps_5_ms_late_pair_within_a_10_ms_tolerance_and_not_with_none(
 
 def test_a_camera_faster_than_the_matcher_is_skipped_with_a_constant_age(pair):
     left, right = _mono(pair)
-    pipeline = Pipeline(_parameters(pair), image_qos=QoSProfile(
+    # The node's own /diagnostics would take the stream's figures every
+    # second: the period read here is the test's, from report() to report().
+    pipeline = Pipeline(_parameters(pair, diagnostics_period_s=3600.0), image_qos=QoSProfile(
         depth=5, reliability=ReliabilityPolicy.RELIABLE))
     arrivals = []
     lock = threading.Lock()
@@ -260,7 +262,17 @@ def test_a_camera_faster_than_the_matcher_is_skipped_with_a_constant_age(pair):
                 pipeline.image_pubs['left' if msg is messages['left'] else 'right'].publish(msg)
             next_at += period
             time.sleep(max(0.0, next_at - time.monotonic()))
-        assert pipeline.wait_for(lambda: pipeline.matcher.matching.worker.idle(0.0))
+        # Every image taken (the executor may still be taking the last ones)
+        # and matched: the counts hold still for a second with nothing waiting.
+        last = {'counts': None, 'since': time.monotonic()}
+
+        def settled():
+            counts = pipeline.matcher.counts()
+            now = (counts['images_received'], counts['frames_published'])
+            if now != last['counts'] or not pipeline.matcher.matching.worker.idle(0.0):
+                last.update(counts=now, since=time.monotonic())
+            return time.monotonic() - last['since'] >= 1.0
+        assert pipeline.wait_for(settled)
         report = pipeline.matcher.matching.report().values
         counts = pipeline.matcher.counts()
         published = counts['frames_published'] - before['frames_published']
