@@ -63,7 +63,8 @@ def test_a_failing_numba_kernel_leaves_the_node_on_numpy(monkeypatch):
     harness = Harness()
     try:
         # The warm-up runs in the background; its failure is seen once it ends.
-        assert harness.node.kernel_warm_up is None or harness.node.kernel_warm_up.wait(HANG_GUARD_S)
+        warm_up = harness.node.kernel_warm_up
+        assert warm_up is None or warm_up.wait(HANG_GUARD_S)
         assert harness.node.pairs.backend == 'numpy'
         published, expected, _ = _published_and_expected(harness)
         assert published == expected
