@@ -6,6 +6,7 @@ import threading
 
 from stereo_normal_ros.core.kernels import runtime
 from stereo_normal_ros.core.kernels.warmup import BackgroundWarmUp
+from waiting import wait_until
 
 
 def test_the_default_is_numpy_while_the_steps_run_and_numba_after():
@@ -24,8 +25,11 @@ def test_the_default_is_numpy_while_the_steps_run_and_numba_after():
     assert runtime.default_backend() == 'numpy'
     release.set()
     assert warm.wait(30)
-    assert seen == ['numpy'] and len(done) == 1 and done[0] >= 0.0
+    assert seen == ['numpy']
     assert warm.serving == 'numba' and runtime.default_backend() == 'numba'
+    # The thread calls on_done after wait() returns: waited for, not assumed.
+    wait_until(lambda: done, 'the warm-up to call on_done', 30)
+    assert len(done) == 1 and done[0] >= 0.0
 
 
 def test_a_failing_step_is_reported_and_the_others_still_run():
