@@ -37,6 +37,9 @@ _HARMLESS = {
     'get_available_states': GetAvailableStates.Request,
     'get_available_transitions': GetAvailableTransitions.Request,
 }
+# What a node started with autostart false logs once it is built (its DDS
+# participant exists).
+_UP_LINE = 'autostart is false: unconfigured, waiting for a lifecycle manager'
 # The first harmless request is sent again after this long without an answer,
 # then after twice as long, and so on: re-asking only, never a verdict.
 _FIRST_RESEND_S = 1.0
@@ -143,6 +146,16 @@ class NodeProcess:
              '-p', 'autostart:=false', *extra_args],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.output = OutputLines(self.process)
+        # The probe's participant is made once the node's exists: it then finds
+        # the node with its first announcements. Made before, it learns of the
+        # node only at its next periodic announcement (Fast DDS with localhost
+        # discovery: up to 3 s later, on every start).
+        try:
+            self.output.wait_for_line(_UP_LINE)
+        except AssertionError:
+            self.process.kill()
+            self.process.wait()
+            raise
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.probe = rclpy.create_node('lifecycle_probe', context=self.context)

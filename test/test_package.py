@@ -13,7 +13,7 @@ import time
 
 from catkin_pkg.package import parse_package
 import pytest
-from waiting import HANG_GUARD_S, OutputLines, wait_until
+from waiting import HANG_GUARD_S, NODE_ACTIVE_LINE, OutputLines, wait_until
 import yaml
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -244,6 +244,11 @@ def _run_installed(colcon_install, executable, check):
          str(params)], env=_installed_environment(prefix), cwd=colcon_install,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     output = OutputLines(process)
+    try:
+        output.wait_for_line(NODE_ACTIVE_LINE)
+    except AssertionError:
+        process.kill()
+        raise
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node(f'{executable}_probe', context=context)

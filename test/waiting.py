@@ -16,6 +16,11 @@ from typing import Callable, Optional
 
 #: The hang guard of a wait for something that does happen on a working system.
 HANG_GUARD_S = 300.0
+#: What a node logs once it is configured and active (autostart): its DDS participant exists.
+#: A test's own participant made after that finds the node with its first announcements; made
+#: before, it learns of the node only at its next periodic announcement (Fast DDS with localhost
+#: discovery: up to 3 s later, on every start).
+NODE_ACTIVE_LINE = ']: activated'
 
 
 def wait_until(predicate: Callable[[], object], what: str,

@@ -22,7 +22,7 @@ from stereo_normal_ros.ros.triangulation_node import POINT_FIELDS
 from stereo_normal_ros.tools.real_pair import load_motorcycle
 from stereo_normal_ros.tools.ros_env import child_environment, default_config_file
 from test_real_pair import _through_both_nodes
-from waiting import OutputLines, wait_until
+from waiting import NODE_ACTIVE_LINE, OutputLines, wait_until
 
 
 @pytest.fixture(scope='module')
@@ -76,6 +76,11 @@ def test_the_single_process_executable_runs_both_nodes_and_exits_0_on_sigint(tmp
         env=child_environment(), cwd=tmp_path, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
     output = OutputLines(process)
+    try:
+        output.wait_for_line(NODE_ACTIVE_LINE)
+    except AssertionError:
+        process.kill()
+        raise
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('pipeline_graph_probe', context=context)

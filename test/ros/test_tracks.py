@@ -24,7 +24,7 @@ from std_msgs.msg import Header
 from stereo_normal_ros.core.nview import NormalRig, triangulate_tracks
 from stereo_normal_ros.ros.pointcloud import make_point_cloud
 from stereo_normal_ros.ros.tracks import COVARIANCE_FIELDS, TRACK_POINT_FIELDS
-from waiting import HANG_GUARD_S
+from waiting import HANG_GUARD_S, NODE_ACTIVE_LINE
 
 CAMERAS = {'left': np.array([0.30, 0.06, 0.80]), 'right': np.array([0.30, -0.06, 0.80]),
            'top': np.array([0.30, 0.0, 0.92])}
@@ -338,6 +338,13 @@ def test_without_numba_the_node_says_so_once_and_tracks_run_on_numpy():
     process = subprocess.Popen(
         [sys.executable, '-c', code, '--ros-args', '--params-file', str(CONFIG)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    # Our participant after the node's (waiting.NODE_ACTIVE_LINE says why).
+    started = []
+    for line in iter(process.stdout.readline, b''):
+        started.append(line)
+        if NODE_ACTIVE_LINE.encode() in line:
+            break
+    assert process.poll() is None, b''.join(started).decode('utf-8', 'replace')
     context = rclpy.Context()
     rclpy.init(context=context)
     client = rclpy.create_node('no_numba_client', context=context)
@@ -366,7 +373,7 @@ def test_without_numba_the_node_says_so_once_and_tracks_run_on_numpy():
         executor.shutdown()
         client.destroy_node()
         rclpy.try_shutdown(context=context)
-    text = out.decode('utf-8', 'replace')
+    text = b''.join(started + [out]).decode('utf-8', 'replace')
     assert process.returncode == 0, text
     assert text.count('numba cannot be imported') == 1, text
     assert 'using the numpy kernel' in text and 'Traceback' not in text

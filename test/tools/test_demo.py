@@ -16,7 +16,7 @@ from stereo_normal_ros.tools import demo
 from stereo_normal_ros.tools import ros_env
 from stereo_normal_ros.tools.bag import bag_topics
 from stereo_normal_ros.tools.bag import read_bag
-from waiting import HANG_GUARD_S
+from waiting import HANG_GUARD_S, NODE_ACTIVE_LINE, wait_until
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[2]
 PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
@@ -215,6 +215,13 @@ def test_the_demo_runs_in_a_free_domain_and_leaves_a_live_node_alone(tmp_path):
             [sys.executable, '-m', 'stereo_normal_ros.ros.triangulation_node', '--ros-args',
              '--params-file', str(ros_env.default_config_file())],
             stdout=log, stderr=subprocess.STDOUT, env=ros_env.child_environment())
+    # The probe's participant after the node's (waiting.NODE_ACTIVE_LINE says why).
+    try:
+        wait_until(lambda: NODE_ACTIVE_LINE in (tmp_path / 'live.log').read_text(),
+                   'the live node to be active', process=live)
+    except AssertionError:
+        ros_env.stop_process(live, 10.0)
+        raise
     context = rclpy.Context()
     rclpy.init(context=context)
     probe = rclpy.create_node('live_probe', context=context)
