@@ -70,10 +70,12 @@ def test_invalid_pairs_are_nan_or_dropped_and_counted(harness):
 def test_pairs_before_camera_info_are_counted_and_the_node_recovers(harness):
     truth = scene(10)
     msg = keypoint_cloud(pixels(truth, LEFT), pixels(truth, RIGHT))
-    assert harness.send_pairs(msg, timeout=1.0) == []
-    assert harness.node.counts()['dropped.no_rig'] == 1
+    harness.send_pairs(msg, expect=0, timeout=0.0)
+    assert harness.wait_for(lambda: harness.node.counts().get('dropped.no_rig', 0) == 1)
     assert harness.send_camera_info()
     [out] = harness.send_pairs(msg)
+    # Nothing was published for the first cloud: on one topic it would have come first.
+    assert harness.received == [out]
     np.testing.assert_allclose(read_points(out)[:, :3], truth, rtol=2e-5, atol=2e-4)
 
 
@@ -100,10 +102,18 @@ def _bad_clouds():
 def test_bad_clouds_are_dropped_with_a_reason_and_the_node_keeps_running(harness):
     assert harness.send_camera_info()
     good, bad = _bad_clouds()
-    for reason, msg in bad:
-        before = harness.node.counts().get(f'dropped.{reason}', 0)
-        assert harness.send_pairs(msg, timeout=0.5) == []
-        assert harness.node.counts()[f'dropped.{reason}'] == before + 1, reason
+    for second, (reason, msg) in enumerate(bad, start=1):
+        key = f'dropped.{reason}'
+        before = harness.node.counts().get(key, 0)
+        harness.send_pairs(msg, expect=0, timeout=0.0)
+        assert harness.wait_for(lambda: harness.node.counts().get(key, 0) > before), reason
+        assert harness.node.counts()[key] == before + 1, reason
+        # Nothing was published for it: on one topic, in order, the next answer
+        # is that of the good cloud sent after it.
+        good.header.stamp.sec = second
+        [out] = harness.send_pairs(good)
+        assert out.header.stamp.sec == second, reason
+    good.header.stamp.sec = 0
     [out] = harness.send_pairs(good)
     assert out.width == 5
     # An empty frame is answered by an empty cloud with the same stamp.
@@ -114,8 +124,12 @@ def test_bad_clouds_are_dropped_with_a_reason_and_the_node_keeps_running(harness
 
 def test_bad_camera_info_and_a_non_normal_pair_publish_nothing_wrong(harness):
     zero = camera_info(focal=0.0)
-    assert not harness.send_camera_info({'left': zero}, timeout=1.0)
-    assert harness.node.counts()['dropped.bad_camera_info'] >= 1
+
+    # Refused once counted (the callback that counts it would have taken it as the model).
+    def counted():
+        return harness.node.counts().get('dropped.bad_camera_info', 0) >= 1
+    assert harness.publish_until([(harness.info_pubs['left'], zero)], counted)
+    assert harness.node.pairs.models.get('left') is None
     assert harness.node.pairs.pair is None
     # Focal lengths differ by 5 %: not a normal pair.
     assert harness.send_camera_info({'left': camera_info(), 'right': camera_info(
@@ -215,7 +229,8 @@ def test_diagnostics_carry_the_counts(harness):
     harness.client.create_subscription(DiagnosticArray, '/diagnostics', arrived.append, 10)
     assert harness.send_camera_info()
     good, bad = _bad_clouds()
-    harness.send_pairs(bad[0][1], timeout=0.5)
+    harness.send_pairs(bad[0][1], expect=0, timeout=0.0)
+    assert harness.wait_for(lambda: harness.node.counts().get(f'dropped.{bad[0][0]}'))
     harness.send_pairs(good)
 
     def latest():
