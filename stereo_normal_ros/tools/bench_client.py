@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 from stereo_normal_ros.tools.ros_env import (
-    default_config_file, log_tail, start_logged, stop_process)
+    default_config_file, log_tail, start_logged, stop_process, wait_for_participant)
 
 
 #: History depth of both SUTs' input subscriptions and output publishers (the
@@ -474,6 +474,10 @@ class Session:
             self.processes = [SutProcess(kind, depth, self._log_dir.name,
                                          profile=read_profile is not None)
                               for kind in kinds]
+            # The measurer's participant after the SUTs' (see wait_for_participant:
+            # seconds less discovery); one that exits is found out by wait_ready.
+            for process in self.processes:
+                wait_for_participant(process.process, START_TIMEOUT_S)
             self.measurer = Measurer(self.scene, self.processes, depth,
                                      reply_timeout_s=reply_timeout_s)
             self.measurer.wait_ready()

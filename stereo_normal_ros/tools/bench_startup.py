@@ -23,7 +23,7 @@ from typing import Any, Callable, Dict, List, Optional
 
 from stereo_normal_ros.tools.bench_client import BenchError
 from stereo_normal_ros.tools.node_traffic import NodeProcess, Traffic
-from stereo_normal_ros.tools.ros_env import stop_process
+from stereo_normal_ros.tools.ros_env import stop_process, wait_for_participant
 
 __all__ = ['DEFAULT_SETTLE_S', 'format_startup', 'startup']
 
@@ -41,6 +41,9 @@ def _one_run(label: str, cache_dir: str, log_dir: str, settle_s: float) -> Dict[
                        {'NUMBA_CACHE_DIR': cache_dir})
     traffic = None
     try:
+        # Our participant after the node's (see wait_for_participant); the
+        # match is timed from then on, as before.
+        wait_for_participant(node.process, _MATCH_TIMEOUT_S)
         traffic = Traffic('triangulation', f'/startup_{label}')
         end = time.monotonic() + _MATCH_TIMEOUT_S
         while traffic.matched_at is None:

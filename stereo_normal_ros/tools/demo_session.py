@@ -36,7 +36,7 @@ from stereo_normal_ros.tools.demo_report import DemoError, median, pair_text, pe
 from stereo_normal_ros.tools.demo_report import read_points
 from stereo_normal_ros.tools.demo_tracks import TrackSteps
 from stereo_normal_ros.tools.ros_env import foreign_participant_ports, log_tail
-from stereo_normal_ros.tools.ros_env import shut_down_client
+from stereo_normal_ros.tools.ros_env import shut_down_client, wait_for_participant
 from stereo_normal_ros.tools.scene import KeypointFrame, NODE_NAME, RoverScene
 
 if TYPE_CHECKING:
@@ -245,6 +245,10 @@ class DemoSession:
 
     def run(self) -> List[str]:
         """Run every step; return the list of failed checks (empty: all passed)."""
+        # Our participant after the node's (see wait_for_participant: seconds
+        # less discovery); a node that exits or hangs is found out after.
+        self.step = 'starting the node'
+        wait_for_participant(self.process, max(0.0, self.deadline - time.monotonic()))
         self._open()
         self._wait_for_node()
         failures = []

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 from stereo_normal_ros.tools.ros_env import (
-    log_tail, shut_down_client, start_logged, stop_process)
+    log_tail, shut_down_client, start_logged, stop_process, wait_for_participant)
 import yaml
 
 MATCHER_NAME = 'stereo_keypoint_matcher'
@@ -30,6 +30,8 @@ _MODULES = {MATCHER_NAME: 'stereo_normal_ros.ros.matcher_node',
 _SINGLE_PROCESS_MODULES = {PIPELINE_NAME: 'stereo_normal_ros.ros.pipeline_node'}
 # A node that has not exited this long after SIGINT is killed (a hang guard).
 _STOP_TIMEOUT_S = 30.0
+# The longest wait for a node's DDS participant before ours is made anyway.
+_START_WAIT_S = 60.0
 # Warming up, a frame is sent again after this long without points, then
 # after twice as long, and so on (re-sending only; never a verdict).
 _WARM_UP_RESEND_S = 2.0
@@ -121,6 +123,11 @@ class Pipeline:
             self.processes[name] = start_logged(
                 ['-m', module, '--ros-args', '--params-file', str(parameters_file)],
                 self.logs[name])
+        # Our participant after the nodes' (a wait_for_participant: seconds less
+        # discovery); a node that exits or hangs is found out by the waits after.
+        for process in self.processes.values():
+            limit = _START_WAIT_S if self.deadline is None else self.deadline - time.monotonic()
+            wait_for_participant(process, max(0.0, min(_START_WAIT_S, limit)))
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy

@@ -40,12 +40,14 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 
 __all__ = ['child_environment', 'claimed_domain', 'configure_ros_environment',
            'default_config_file', 'domain_is_free', 'domain_note', 'DOMAIN_IDS',
            'DomainClaim', 'foreign_participant_ports', 'INHERITED_DOMAIN_VARIABLE',
            'default_dds_profile', 'DDS_PROFILE_VARIABLE', 'log_tail', 'PARTICIPANT_INDICES',
-           'shut_down_client', 'start_logged', 'stop_process', 'use_dds_profile']
+           'shut_down_client', 'start_logged', 'stop_process', 'use_dds_profile',
+           'wait_for_participant']
 
 # The package's source tree (the folder holding stereo_normal_ros/).
 _PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -133,8 +135,8 @@ def _udp_ports_and_inodes():
                 yield int(fields[1].rsplit(':', 1)[1], 16), int(fields[9])
 
 
-def _own_process_tree():
-    """Return this process's id and those of all its descendants (from /proc)."""
+def _own_process_tree(root=None):
+    """Return the id of ``root`` (default: this process) and those of its descendants (/proc)."""
     parents = {}
     for entry in os.listdir('/proc'):
         if entry.isdigit():
@@ -143,7 +145,7 @@ def _own_process_tree():
                     parents[int(entry)] = int(stat.read().rsplit(')', 1)[1].split()[1])
             except (OSError, ValueError, IndexError):
                 continue
-    tree = {os.getpid()}
+    tree = {os.getpid() if root is None else int(root)}
     grown = True
     while grown:
         children = {pid for pid, parent in parents.items() if parent in tree} - tree
@@ -193,6 +195,50 @@ def foreign_participant_ports(domain_id):
         return []
     ours = _socket_inodes(_own_process_tree())
     return sorted({port for port, inode in bound if inode not in ours})
+
+
+def wait_for_participant(process, timeout_s, domain_id=None):
+    """
+    Wait until ``process`` (or a child of it) has made its DDS participant.
+
+    A tool makes its own participant after its nodes': with localhost
+    discovery a participant learns of one made after it only at its next
+    periodic announcement (Fast DDS: up to 3 s later), while one made after
+    the others finds them with its first announcements. A participant binds
+    its domain's discovery ports at once, so it is seen in ``/proc`` before
+    the graph knows it (as in :func:`foreign_participant_ports`).
+
+    Parameters
+    ----------
+    process : subprocess.Popen
+        The node's process.
+    timeout_s : float
+        The longest wait, s.
+    domain_id : int, optional
+        The domain (default ``ROS_DOMAIN_ID``).
+
+    Returns
+    -------
+    bool
+        True once it has; False when it exited first, after ``timeout_s``,
+        or where ``/proc`` cannot be read (the caller goes on either way:
+        discovery then only takes longer).
+
+    """
+    base = _PORT_BASE + _PORT_DOMAIN_GAIN * int(
+        os.environ.get('ROS_DOMAIN_ID', '0') if domain_id is None else domain_id)
+    if not os.path.exists('/proc/net/udp'):
+        return False
+    end = time.monotonic() + timeout_s
+    while process.poll() is None:
+        bound = {inode for port, inode in _udp_ports_and_inodes()
+                 if base <= port < base + _PORT_DOMAIN_GAIN}
+        if bound & _socket_inodes(_own_process_tree(process.pid)):
+            return True
+        if time.monotonic() >= end:
+            return False
+        time.sleep(0.02)
+    return False
 
 
 def _lock_directory():
