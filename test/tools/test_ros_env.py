@@ -100,14 +100,18 @@ def test_a_domain_with_a_participant_or_a_claim_is_not_free(tmp_path):
 
 
 def test_settings_that_reach_other_machines_are_removed():
-    environ = {'ROS_DOMAIN_ID': '88', 'ROS_STATIC_PEERS': '192.0.2.7',
+    # Exported by the caller: a domain other than the one this process claimed (the
+    # claim starts from the process id: 88 in about one run of a hundred).
+    claim = ros_env.claimed_domain()
+    exported = '89' if claim is not None and claim.domain_id == 88 else '88'
+    environ = {'ROS_DOMAIN_ID': exported, 'ROS_STATIC_PEERS': '192.0.2.7',
                'ROS_DISCOVERY_SERVER': '192.0.2.7:11811', 'ROS_LOCALHOST_ONLY': '0',
                'FASTDDS_DEFAULT_PROFILES_FILE': 'robot.xml', 'CYCLONEDDS_URI': 'robot.xml',
                'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'LANG': 'C.UTF-8'}
     domain = ros_env.configure_ros_environment(environ)
     assert environ == {'ROS_DOMAIN_ID': domain, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
                        'LANG': 'C.UTF-8'}
-    assert domain == str(ros_env.claimed_domain().domain_id) != '88'
+    assert domain == str(ros_env.claimed_domain().domain_id) != exported
 
 
 def test_a_profile_the_tool_chose_is_kept_until_it_is_dropped(tmp_path):
@@ -160,6 +164,34 @@ def test_foreign_participants_are_seen_at_once_by_their_ports(tmp_path):
         assert ros_env.foreign_participant_ports(domain) == [port]
     finally:
         os.kill(stranger, signal.SIGKILL)
+
+
+def test_a_participant_is_waited_for_until_a_child_of_the_process_binds_a_port_of_the_domain():
+    domain = next(d for d in ros_env.DOMAIN_IDS if ros_env.domain_is_free(d))
+    port = 7410 + 250 * domain + 2 * 5
+    # The port is bound by a grandchild (a console script's interpreter, say) after a
+    # while; it ends with its parent.
+    grandchild = ('import os, socket, time; parent = os.getppid(); time.sleep(0.3); '
+                  's = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); '
+                  f's.bind(("0.0.0.0", {port}))\n'
+                  'while os.getppid() == parent: time.sleep(0.05)\n')
+    parent = subprocess.Popen([sys.executable, '-c', (
+        f'import subprocess, sys; subprocess.run([sys.executable, "-c", {grandchild!r}])')])
+    try:
+        assert ros_env.wait_for_participant(parent, HANG_GUARD_S, domain)
+        assert port in {bound for bound, _ in ros_env._udp_ports_and_inodes()}
+    finally:
+        parent.kill()
+        parent.wait()
+    # One that exits first, or binds nothing in time: False, and soon.
+    quitter = subprocess.Popen([sys.executable, '-c', 'pass'])
+    assert not ros_env.wait_for_participant(quitter, HANG_GUARD_S, domain)
+    idle = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(30)'])
+    try:
+        assert not ros_env.wait_for_participant(idle, 0.2, domain)
+    finally:
+        idle.kill()
+        idle.wait()
 
 
 def test_a_child_runs_with_its_output_in_its_log_and_the_tail_is_indented(tmp_path):
