@@ -17,3 +17,15 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 def pytest_report_header(config):
     """Say in the session header which ROS domain the suite runs in."""
     return f'stereo_normal_ros tests: {domain_note()}'
+
+
+def pytest_collection_finish(session):
+    """Start the static checks that the collected tests use, in the background."""
+    import background
+    background.start_for(session.items)
+
+
+def pytest_unconfigure(config):
+    """Stop the background checks still running; remove their temporary folder."""
+    import background
+    background.stop_all()

@@ -5,9 +5,8 @@
 import html
 import pathlib
 import re
-import subprocess
-import sys
 
+from background import CHECKS
 import pytest
 import rclpy
 from stereo_normal_ros.ros.matcher_node import MatcherNode
@@ -30,14 +29,11 @@ ROS_NODE_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 
 
 @pytest.fixture(scope='module')
-def built_docs(tmp_path_factory):
+def built_docs():
     """Build doc/ as HTML with warnings as errors; return (the build, the output dir)."""
-    output = tmp_path_factory.mktemp('doc_html')
-    result = subprocess.run(
-        [sys.executable, '-m', 'sphinx', '-W', '--keep-going', '-b', 'html', '-q',
-         str(DOC), str(output)],
-        capture_output=True, text=True, timeout=300, cwd=PACKAGE_ROOT)
-    return result, output
+    # Started when the suite was collected (background.py), into a folder of the session.
+    check = CHECKS['docs']
+    return check.result(), check.folder / 'html'
 
 
 def _literals(fragment):

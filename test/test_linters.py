@@ -6,29 +6,26 @@ import pathlib
 import shutil
 import subprocess
 
-from ament_flake8.main import main_with_errors as flake8_main
-from ament_pep257.main import main as pep257_main
+from background import CHECKS, flake8_errors
 import pytest
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
-SOURCES = ['stereo_normal_ros', 'test', 'launch', 'setup.py']
 
-
-@pytest.fixture
-def in_package_root(monkeypatch):
-    monkeypatch.chdir(PACKAGE_ROOT)
+# flake8 and pep257 run over background.SOURCES from the package root, started
+# when the suite was collected (background.py).
 
 
 @pytest.mark.linter
-def test_flake8(in_package_root):
-    rc, errors = flake8_main(argv=SOURCES)
+def test_flake8():
+    rc, errors = flake8_errors()
     assert rc == 0, f'Found {len(errors)} code style errors / warnings:\n' + '\n'.join(errors)
 
 
 @pytest.mark.linter
-def test_pep257(in_package_root):
-    rc = pep257_main(argv=SOURCES)
-    assert rc == 0, 'Found docstring style errors (see the output above)'
+def test_pep257():
+    result = CHECKS['pep257'].result()
+    print(result.stdout + result.stderr)
+    assert result.returncode == 0, 'Found docstring style errors (see the output above)'
 
 
 @pytest.mark.linter
