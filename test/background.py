@@ -5,7 +5,7 @@ The long static checks, started in the background once the suite is collected.
 
 mypy, flake8, pep257 and the documentation build read the sources and write
 nothing in the package (mypy's cache and the HTML go to a temporary folder of
-the session); each takes seconds of CPU and none depends on another test.
+the test run); each takes seconds of CPU and none depends on another test.
 ``conftest.py`` starts each check whose test is going to run as soon as the
 tests are collected, niced, so that it runs on the CPU the other tests leave
 idle (most of them wait for nodes); its test then waits for the result, with
@@ -42,7 +42,7 @@ _scratch: Optional[pathlib.Path] = None
 
 
 def _scratch_dir() -> pathlib.Path:
-    """Return the session's temporary folder (made once)."""
+    """Return the test run's temporary folder (made once)."""
     global _scratch
     if _scratch is None:
         _scratch = pathlib.Path(tempfile.mkdtemp(prefix='stereo_normal_ros_checks_'))
@@ -55,12 +55,12 @@ def _lower_priority() -> None:
 
 class Check:
     """
-    One command, run once per session in the package root; its result for its tests.
+    One command, run once per test run in the package root; its result for its tests.
 
     Parameters
     ----------
     name : str
-        Its name (and its folder in the session's temporary folder).
+        Its name (and its folder in the test run's temporary folder).
     command : callable
         Returns the argv, given the check's folder.
     tests : iterable of (str, str)
@@ -151,7 +151,7 @@ def start_for(items) -> None:
 
 
 def stop_all() -> None:
-    """Kill every check still running and remove the session's temporary folder."""
+    """Kill every check still running and remove the test run's temporary folder."""
     global _scratch
     for check in CHECKS.values():
         check.stop()

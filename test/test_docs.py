@@ -31,7 +31,7 @@ ROS_NODE_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 @pytest.fixture(scope='module')
 def built_docs():
     """Build doc/ as HTML with warnings as errors; return (the build, the output dir)."""
-    # Started when the suite was collected (background.py), into a folder of the session.
+    # Started when the suite was collected (background.py), into a folder of the test run.
     check = CHECKS['docs']
     return check.result(), check.folder / 'html'
 
