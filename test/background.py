@@ -7,15 +7,19 @@ mypy, flake8, pep257 and the documentation build read the sources and write
 nothing in the package (mypy's cache and the HTML go to a temporary folder of
 the test run); each takes seconds of CPU and none depends on another test.
 ``conftest.py`` starts each check whose test is going to run as soon as the
-tests are collected, niced, so that it runs on the CPU the other tests leave
-idle (most of them wait for nodes); its test then waits for the result, with
-the same hang guard as before. A check whose test runs without a collection
-(imported on its own) starts when its result is asked for.
+tests are collected, at the lowest priority, so that it runs on the CPU the
+other tests leave idle (most of them wait for nodes). Its test then waits for
+the result, with the same hang guard as before; a check still running by then
+gets the tests' priority back (or, where a process may not raise a priority,
+starts again at it): on a machine busier than its cores it is never starved.
+A check whose test runs without a collection (imported on its own) starts
+when its result is asked for.
 """
 
 import os
 import pathlib
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -49,10 +53,6 @@ def _scratch_dir() -> pathlib.Path:
     return _scratch
 
 
-def _lower_priority() -> None:
-    os.nice(_NICENESS)
-
-
 class Check:
     """
     One command, run once per test run in the package root; its result for its tests.
@@ -80,24 +80,38 @@ class Check:
         """Return the check's own directory, for mypy's cache or the HTML."""
         return _scratch_dir() / self.name
 
-    def start(self) -> None:
-        """Start the command (once)."""
+    def start(self, niceness: int = _NICENESS) -> None:
+        """Start the command (once), in a process group of its own, ``niceness`` lower."""
         if self._process is not None:
             return
         self.folder.mkdir(parents=True, exist_ok=True)
         self._process = subprocess.Popen(
             self._command(self.folder), cwd=PACKAGE_ROOT, stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            preexec_fn=_lower_priority)
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+            preexec_fn=(lambda: os.nice(niceness)) if niceness else None)
+
+    def _hurry(self) -> None:
+        """Give a check still running the tests' priority: its test waits for it now."""
+        try:
+            os.setpriority(os.PRIO_PGRP, self._process.pid, 0)
+        except ProcessLookupError:
+            pass            # it has just finished
+        except PermissionError:     # no right to raise a priority: again, at the tests' one
+            self.stop()
+            self._process = None
+            self.start(niceness=0)
 
     def result(self, timeout_s: float = HANG_GUARD_S) -> subprocess.CompletedProcess:
         """Wait for the command (started now if it was not); return its exit code and output."""
         if self._result is None:
-            self.start()
+            if self._process is None:
+                self.start(niceness=0)
+            elif self._process.poll() is None:
+                self._hurry()
             try:
                 stdout, stderr = self._process.communicate(timeout=timeout_s)
             except subprocess.TimeoutExpired:
-                self._process.kill()
+                self._kill()
                 stdout, stderr = self._process.communicate()
                 raise AssertionError(f'{self.name} did not finish within {timeout_s:g} s (a '
                                      f'hang guard) and was killed; its output:\n{stdout}'
@@ -106,10 +120,16 @@ class Check:
                 self._process.args, self._process.returncode, stdout, stderr)
         return self._result
 
+    def _kill(self) -> None:
+        try:
+            os.killpg(self._process.pid, signal.SIGKILL)    # flake8's workers too
+        except ProcessLookupError:
+            pass
+
     def stop(self) -> None:
-        """Kill the command if it still runs."""
+        """Kill the command (its whole process group) if it still runs."""
         if self._process is not None and self._process.poll() is None:
-            self._process.kill()
+            self._kill()
             self._process.communicate()
 
 
