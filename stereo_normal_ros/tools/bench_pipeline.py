@@ -25,8 +25,8 @@ Each pipeline's frames are timed in :data:`SEGMENTS` segments, each right
 after as many compute frames (the in-process nodes stay up, in a namespace
 of their own), and its ratios are taken over the median of the compute
 frames interleaved with it: a shared machine whose speed drifts during the
-run (by 1.5x within minutes, on the 2-core VMs this was written on) slows
-both alike. The compute row holds all of its frames (twice ``frames``).
+run (by 1.9x from one minute to the next, on the 2-core VMs this was
+written on) slows both alike. The compute row holds all of its frames (twice ``frames``).
 
 Through the pipelines, this process is the camera driver: it publishes both
 images (reliable, as the matcher subscribes them) at a fixed rate (30 Hz by
@@ -281,11 +281,15 @@ def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> N
                 print(f'  {"":<9} {line["pipeline"]:<14} {received:>7} {"":>6} '
                       f'{_ms(line["p50_ms"]):>8} {_ms(line["p99_ms"]):>8} '
                       f'{_ms(line["max_ms"]):>8} {_ms(line["to_pairs_p50_ms"]):>13}')
+    compute_ms = {(line['size'], line['pipeline']): line['compute_p50_ms']
+                  for line in result['latency']}
     for row in result['pipeline_ratios']:
         ratios = ', '.join(f'{figure} {row[figure + "_over_compute"]:.2f}x'
                            for figure in ('p50', 'p99', 'max')
                            if row[figure + '_over_compute'] is not None)
         verdicts = ', '.join(f'{target} {"met" if met else "MISSED"}'
                              for target, met in row['targets_met'].items())
-        print(f'  {row["size"]:<9} {row["pipeline"]} over the compute median: {ratios}'
+        print(f'  {row["size"]:<9} {row["pipeline"]} over the median of the compute frames '
+              f'interleaved with it ({_ms(compute_ms[(row["size"], row["pipeline"])])} ms): '
+              f'{ratios}'
               + (f'; targets: {verdicts}' if verdicts else ''))

@@ -11,7 +11,8 @@ images handed to the matcher's handler, the time until the serialized
 rate, image publish to ``points`` arrival. Both stay up between segments:
 :func:`stereo_normal_ros.tools.bench_pipeline.run` alternates their
 segments, so that a machine whose speed drifts during the run (a shared VM's
-can by 1.5x within minutes) slows both sides alike and their ratio holds.
+can by 1.9x from one minute to the next) slows both sides alike and their
+ratio holds.
 
 The in-process nodes run in a namespace of their own (:data:`NAMESPACE`):
 the images published for the subprocesses do not reach them.
