@@ -289,7 +289,7 @@ def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> N
                            if row[figure + '_over_compute'] is not None)
         verdicts = ', '.join(f'{target} {"met" if met else "MISSED"}'
                              for target, met in row['targets_met'].items())
+        which = 'of the size' if row['pipeline'] == 'transport only' else 'interleaved with it'
         print(f'  {row["size"]:<9} {row["pipeline"]} over the median of the compute frames '
-              f'interleaved with it ({_ms(compute_ms[(row["size"], row["pipeline"])])} ms): '
-              f'{ratios}'
+              f'{which} ({_ms(compute_ms[(row["size"], row["pipeline"])])} ms): {ratios}'
               + (f'; targets: {verdicts}' if verdicts else ''))
