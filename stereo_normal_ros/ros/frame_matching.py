@@ -382,8 +382,8 @@ class FrameMatcher:
             text = ', '.join(f'{c} {s[1]}x{s[0]}' for c, s in sizes.items())
             self._reporter.drop('mismatched_size', f"the cameras' images differ in size: {text}")
             return
-        features = {camera: halves[camera][1] if halves[camera][1] is not None
-                    else matchers[camera].detect(gray[camera]) for camera in cameras}
+        # Every camera in `cameras` was detected, early or now.
+        features = {camera: halves[camera][1] for camera in cameras}
         matches = matchers[left].match(
             gray[left], gray[right], features_a=features[left], features_b=features[right],
             direction=config.pair_direction)

@@ -55,6 +55,8 @@ from typing import Any, Dict, Mapping, Sequence
 
 import numpy as np
 
+from stereo_normal_ros.tools.pipeline_timers import InProcess, Subprocesses, wait_for_kernels
+
 __all__ = ['SEGMENTS', 'TARGETS', 'pipeline_ratios', 'print_report', 'restamped', 'run',
            'wait_for_kernels']
 
@@ -65,10 +67,6 @@ TARGETS = (('one process', 'p50_ms', 1.25), ('one process', 'p99_ms', 2.0),
 SEGMENTS = 5
 _TARGET_SIZE = '1280x720'
 _WARM_UP_FRAMES = 3
-_KERNEL_TIMEOUT_S = 120.0
-# What each node logs once its numba kernels serve (node_base's nodes: the
-# matcher and the triangulation node).
-_KERNELS_READY = 'kernels: switched from numpy to numba'
 # A serialized message: the 4-byte CDR encapsulation, then the header's
 # stamp (int32 sec, uint32 nanosec; little-endian, as rmw serializes here).
 _STAMP = struct.Struct('<iI')
@@ -90,25 +88,6 @@ def _percentiles(seconds: Sequence[float]) -> dict:
         return {'p50_ms': None, 'p99_ms': None, 'max_ms': None}
     return {'p50_ms': float(np.percentile(ms, 50)), 'p99_ms': float(np.percentile(ms, 99)),
             'max_ms': float(ms.max())}
-
-
-def wait_for_kernels(pipeline: Any, timeout_s: float = _KERNEL_TIMEOUT_S) -> None:
-    """
-    Spin until every node of ``pipeline`` logged that its numba kernels serve.
-
-    Both nodes compile (or load) their kernels in the background and match
-    with the numpy kernels meanwhile: frames timed before then measure the
-    warm-up. Without numba nothing is waited for.
-    """
-    from stereo_normal_ros.core.kernels import NUMBA_UNAVAILABLE
-    if NUMBA_UNAVAILABLE:
-        return
-    nodes = 2      # the matcher and the triangulation node, in one process or two
-
-    def ready() -> bool:
-        return sum(path.read_text(errors='replace').count(_KERNELS_READY)
-                   for path in pipeline.logs.values() if path.exists()) >= nodes
-    pipeline.spin_until(ready, timeout_s, "the nodes' numba kernels")
 
 
 def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
@@ -140,7 +119,6 @@ def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
     from stereo_normal_ros.ros.images import array_to_image
     from stereo_normal_ros.ros.runtime import retain_freed_memory
     from stereo_normal_ros.tools.bench_transport import transport_floor
-    from stereo_normal_ros.tools.pipeline_timers import InProcess, Subprocesses
     from stereo_normal_ros.tools.real_pipeline import camera_infos, write_parameters
     from stereo_normal_ros.tools.ros_env import configure_ros_environment, DDS_PROFILE_VARIABLE
 

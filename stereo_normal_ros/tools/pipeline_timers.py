@@ -23,13 +23,35 @@ import sys
 import time
 from typing import Any, Mapping
 
-__all__ = ['InProcess', 'NAMESPACE', 'Subprocesses']
+__all__ = ['InProcess', 'NAMESPACE', 'Subprocesses', 'wait_for_kernels']
 
 #: The namespace of the in-process nodes.
 NAMESPACE = '/bench_compute'
 _KERNEL_TIMEOUT_S = 120.0
 _DRAIN_TIMEOUT_S = 10.0
 _FRAME_TIMEOUT_S = 60.0
+# What each node logs once its numba kernels serve (node_base's nodes: the
+# matcher and the triangulation node).
+_KERNELS_READY = 'kernels: switched from numpy to numba'
+
+
+def wait_for_kernels(pipeline: Any, timeout_s: float = _KERNEL_TIMEOUT_S) -> None:
+    """
+    Spin until every node of ``pipeline`` logged that its numba kernels serve.
+
+    Both nodes compile (or load) their kernels in the background and match
+    with the numpy kernels meanwhile: frames timed before then measure the
+    warm-up. Without numba nothing is waited for.
+    """
+    from stereo_normal_ros.core.kernels import NUMBA_UNAVAILABLE
+    if NUMBA_UNAVAILABLE:
+        return
+    nodes = 2      # the matcher and the triangulation node, in one process or two
+
+    def ready() -> bool:
+        return sum(path.read_text(errors='replace').count(_KERNELS_READY)
+                   for path in pipeline.logs.values() if path.exists()) >= nodes
+    pipeline.spin_until(ready, timeout_s, "the nodes' numba kernels")
 
 
 def _in_namespace(parameters_file: pathlib.Path) -> pathlib.Path:
@@ -173,7 +195,6 @@ class Subprocesses:
                  infos: Mapping[str, object], messages: Mapping[str, Any],
                  single_process: bool, warm_up_frames: int) -> None:
         from rclpy.serialization import serialize_message
-        from stereo_normal_ros.tools.bench_pipeline import wait_for_kernels
         from stereo_normal_ros.tools.real_pipeline import Pipeline
 
         self.single_process = single_process
