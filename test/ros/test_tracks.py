@@ -24,7 +24,7 @@ from std_msgs.msg import Header
 from stereo_normal_ros.core.nview import NormalRig, triangulate_tracks
 from stereo_normal_ros.ros.pointcloud import make_point_cloud
 from stereo_normal_ros.ros.tracks import COVARIANCE_FIELDS, TRACK_POINT_FIELDS
-from waiting import HANG_GUARD_S, NODE_ACTIVE_LINE
+from waiting import HANG_GUARD_S, NODE_ACTIVE_LINE, OutputLines
 
 CAMERAS = {'left': np.array([0.30, 0.06, 0.80]), 'right': np.array([0.30, -0.06, 0.80]),
            'top': np.array([0.30, 0.0, 0.92])}
@@ -337,14 +337,16 @@ def test_without_numba_the_node_says_so_once_and_tracks_run_on_numpy():
             'from stereo_normal_ros.ros.triangulation_node import main; sys.exit(main())')
     process = subprocess.Popen(
         [sys.executable, '-c', code, '--ros-args', '--params-file', str(CONFIG)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
-    # Our participant after the node's (waiting.NODE_ACTIVE_LINE says why).
-    started = []
-    for line in iter(process.stdout.readline, b''):
-        started.append(line)
-        if NODE_ACTIVE_LINE.encode() in line:
-            break
-    assert process.poll() is None, b''.join(started).decode('utf-8', 'replace')
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    # One reader for all of the output (a readline here and a communicate()
+    # later lost what the first had buffered). Our participant after the
+    # node's (waiting.NODE_ACTIVE_LINE says why).
+    output = OutputLines(process)
+    try:
+        output.wait_for_line(NODE_ACTIVE_LINE)
+    except AssertionError:
+        os.killpg(process.pid, signal.SIGKILL)
+        raise
     context = rclpy.Context()
     rclpy.init(context=context)
     client = rclpy.create_node('no_numba_client', context=context)
@@ -369,11 +371,10 @@ def test_without_numba_the_node_says_so_once_and_tracks_run_on_numpy():
         np.testing.assert_allclose(points[:, 0:3], truth, rtol=2e-5, atol=2e-5)
     finally:
         os.killpg(process.pid, signal.SIGTERM)
-        out, _ = process.communicate(timeout=HANG_GUARD_S)
+        text = output.finish()
         executor.shutdown()
         client.destroy_node()
         rclpy.try_shutdown(context=context)
-    text = b''.join(started + [out]).decode('utf-8', 'replace')
     assert process.returncode == 0, text
     assert text.count('numba cannot be imported') == 1, text
     assert 'using the numpy kernel' in text and 'Traceback' not in text
@@ -386,23 +387,18 @@ def test_ctrl_c_while_the_kernels_compile_at_a_first_start_is_quiet(tmp_path):
         [sys.executable, '-m', 'stereo_normal_ros.ros.triangulation_node', '--ros-args',
          '--params-file',
          str(CONFIG)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        start_new_session=True)
-    seen = []
+        text=True, start_new_session=True)
+    output = OutputLines(process)
     try:
         # Wait for the line that says the kernels compile in the background.
-        for line in iter(process.stdout.readline, b''):
-            seen.append(line)
-            if b'the numba kernels compile' in line:
-                break
+        output.wait_for_line('the numba kernels compile')
         os.killpg(process.pid, signal.SIGINT)
         signalled = time.monotonic()
-        out, _ = process.communicate(timeout=HANG_GUARD_S)
+        text = output.finish()
         exit_s = time.monotonic() - signalled
     finally:
         if process.poll() is None:
             process.kill()
-    out = b''.join(seen) + out
-    text = out.decode('utf-8', 'replace')
     # The compilation never delays the exit: it is left unfinished.
     assert 'the numba kernels compile' in text and 'compiled in' not in text, text
     assert exit_s < 5.0, (exit_s, text)
