@@ -266,7 +266,7 @@ class FrameMatcher:
         stamp_ns = sec * 1_000_000_000 + nanosec
         self.stream.arrived(camera, stamp_ns)
         self.arrivals.arrived(camera, sec + 1e-9 * nanosec)
-        if self.worker.idle_now and self._detects(camera) and (
+        if self.worker.idle_now and (
                 not self.rectifiers or self.rectifiers[camera].maps is not None):
             self._early.start(camera, stamp_ns, msg, self._settings)
         if self._approximate:
@@ -331,13 +331,30 @@ class FrameMatcher:
             gray = maps.remap(gray)
         return gray
 
-    def _detects(self, camera: str) -> bool:
-        """Whether a camera's features are matched: the pair's, and every camera's for tracks."""
-        return self._publish_tracks is not None or camera in self.config.triangulation_pair
+    def _detects(self, camera: str, settings: tuple, tracks: bool) -> bool:
+        """
+        Whether a camera's features are matched under ``settings``.
 
-    def _front_half(self, camera: str, msg: Any, settings: tuple, detect: bool = True) -> tuple:
-        """Return ``(grey image or its error, features or None)`` of one camera's image."""
+        Every camera's for ``tracks``; else the pair's left camera's, and the
+        right one's where its matcher needs them (not for the default row
+        search, which looks for the left features in the right image).
+        """
         config, matchers = settings
+        left, right = config.triangulation_pair
+        return tracks or camera == left or (
+            camera == right and matchers[left].needs_features_b(config.pair_direction))
+
+    def _front_half(self, camera: str, msg: Any, settings: tuple,
+                    detect: bool | None = None) -> tuple:
+        """
+        Return ``(grey image or its error, features or None)`` of one camera's image.
+
+        ``detect``: None (an image started early, its set not known yet):
+        as for a set of every camera.
+        """
+        config, matchers = settings
+        if detect is None:
+            detect = self._detects(camera, settings, self._publish_tracks is not None)
         gray = self._to_gray(camera, msg, config.mono16_bit_depth)
         if isinstance(gray, Exception) or not detect:
             return gray, None
@@ -365,9 +382,10 @@ class FrameMatcher:
         early = {camera: self._early.take(camera, _stamp_ns(frames[camera]), settings)
                  for camera in present}
         late = [camera for camera in present if early[camera] is None]
+        detected = [camera for camera in cameras if self._detects(camera, settings, tracks)]
         halves = dict(zip(late, self._pool.map(
             lambda camera: self._front_half(camera, frames[camera], settings,
-                                            camera in cameras), late)))
+                                            camera in detected), late)))
         for camera, future in early.items():
             if future is not None:
                 halves[camera] = future.result()
@@ -382,10 +400,10 @@ class FrameMatcher:
             text = ', '.join(f'{c} {s[1]}x{s[0]}' for c, s in sizes.items())
             self._reporter.drop('mismatched_size', f"the cameras' images differ in size: {text}")
             return
-        # Every camera in `cameras` was detected, early or now.
-        features = {camera: halves[camera][1] for camera in cameras}
+        # Every camera in `detected` was detected, early or now.
+        features: dict[str, Features] = {camera: halves[camera][1] for camera in detected}
         matches = matchers[left].match(
-            gray[left], gray[right], features_a=features[left], features_b=features[right],
+            gray[left], gray[right], features_a=features[left], features_b=features.get(right),
             direction=config.pair_direction)
         left_msg = frames[left]
         header = Header(frame_id=left_msg.header.frame_id)
@@ -410,8 +428,9 @@ class FrameMatcher:
             self._reporter.warn_throttled(
                 'no_matches',
                 f'no matches in a frame: {len(features[left])} features in {left}, '
-                f'{len(features[right])} in {right}, '
-                f'{matches.counts["candidate_pairs"]} candidate pairs on their rows')
+                + (f'{len(features[right])} in {right}, ' if right in features
+                   else f'looked for along the rows of {right}, ')
+                + f'{matches.counts["candidate_pairs"]} candidate pairs on their rows')
         if tracks:
             self._tracks(header, features, matches)
         self._last = dict(matches.counts)

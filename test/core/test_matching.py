@@ -83,6 +83,24 @@ def test_general_epipolar_directions_match_like_rows():
         matcher.match(left, down, direction=(0.0, 1.0), refine=True)
 
 
+def test_only_matchers_that_use_image_b_features_ask_for_them():
+    left = texture(seed=4)
+    right = shifted(left, -5.0)
+    row_search = StereoMatcher(MatcherConfig(max_features=500))
+    # The row search of a horizontal pair looks in image b itself.
+    assert not row_search.needs_features_b((1.0, 0.0))
+    assert row_search.needs_features_b((1.0, 0.0), offset=(0.0, 2.0))
+    assert row_search.needs_features_b((0.0, 1.0))
+    assert StereoMatcher(MatcherConfig(detector='orb')).needs_features_b((1.0, 0.0))
+    # So features given for b change nothing there.
+    empty = Features(uv=np.empty((0, 2)), descriptors=np.empty((0, 32), dtype=np.uint8),
+                     response=np.empty(0, dtype=np.float32), binary=True)
+    with_b = row_search.match(left, right, features_b=row_search.detect(right))
+    without = row_search.match(left, right, features_b=empty)
+    assert len(with_b) > 150
+    np.testing.assert_array_equal(with_b.uv_b, without.uv_b)
+
+
 def test_bucketing_covers_the_grid_and_keeps_the_strongest():
     rng = np.random.default_rng(1)
     uv = rng.uniform(0, 100, (1000, 2))

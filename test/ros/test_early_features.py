@@ -164,3 +164,49 @@ def test_a_bad_image_started_early_is_dropped_with_its_reason(camera):
         assert matcher.counts().get('dropped.mismatched_size', 0) == 1
     finally:
         matcher.shut_down()
+
+
+def _pair_matcher(**changes):
+    published = []
+    matcher = FrameMatcher(NAMES[:2], matcher_config_from_parameters(
+        _values(camera_names=list(NAMES[:2]), **changes)), 10,
+        Reporter(_Logger(), drop_noun='frame'), published.append, None)
+    for camera in NAMES[:2]:
+        matcher.on_camera_info(camera_info(0.12 if camera == 'right' else 0.0), camera)
+    return matcher, published
+
+
+@pytest.mark.parametrize('detector, detected', [('row_search', ['left']),
+                                                ('orb', ['left', 'right'])])
+def test_a_pair_detects_the_right_image_only_where_its_matcher_uses_its_features(
+        monkeypatch, detector, detected):
+    from stereo_normal_ros.core.matching.matcher import StereoMatcher
+    calls = []
+    detect = StereoMatcher.detect
+
+    def counted(self, gray, **kwargs):
+        calls.append(self)
+        return detect(self, gray, **kwargs)
+    monkeypatch.setattr(StereoMatcher, 'detect', counted)
+    matcher, pairs = _pair_matcher(detector=detector)
+    images = _images()
+    try:
+        for sec in (1, 2):
+            for camera in NAMES[:2]:
+                _send(matcher, camera, images[camera], sec)
+            assert matcher.worker.idle(HANG_GUARD_S)
+        assert matcher._last['cameras_started_early'] == 2
+        by_camera = {id(m): camera for camera, m in matcher._matchers.items()}
+        assert sorted({by_camera[id(m)] for m in calls}) == detected
+        assert len(calls) == 2 * len(detected)
+        # The pairs of the matcher given both cameras' features.
+        reference = StereoMatcher(matcher.config.matcher)
+        expected = reference.match(images['left'], images['right'],
+                                   features_a=detect(reference, images['left']),
+                                   features_b=detect(reference, images['right']),
+                                   direction=matcher.config.pair_direction)
+    finally:
+        matcher.shut_down()
+    assert len(pairs) == 2 and pairs[0].width == len(expected) > 50
+    uv = np.frombuffer(bytes(pairs[1].data), dtype=np.float32).reshape(-1, 6)[:, :4]
+    np.testing.assert_array_equal(uv, np.hstack([expected.uv_a, expected.uv_b]).astype(np.float32))

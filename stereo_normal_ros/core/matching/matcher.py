@@ -121,6 +121,18 @@ class StereoMatcher:
         _lap(timings, 'descriptors', clock)
         return Features(uv=uv, descriptors=descriptors, response=response, binary=self._binary)
 
+    def needs_features_b(self, direction: npt.ArrayLike = (1.0, 0.0),
+                         offset: npt.ArrayLike = (0.0, 0.0)) -> bool:
+        """
+        Whether :meth:`match` uses image b's features (``features_b``, or detected there).
+
+        Not for the row search of a horizontal pair without a vertical
+        offset: it looks for image a's features in image b itself.
+        """
+        offset_px = np.asarray(offset, dtype=np.float64).reshape(2)
+        return not (self.config.detector == 'row_search' and _horizontal(direction)
+                    and offset_px[1] == 0.0)
+
     def match(self, gray_a: np.ndarray, gray_b: np.ndarray, *,
               features_a: Features | None = None, features_b: Features | None = None,
               direction: npt.ArrayLike = (1.0, 0.0), offset: npt.ArrayLike = (0.0, 0.0),
@@ -133,7 +145,8 @@ class StereoMatcher:
         gray_a, gray_b : ndarray, shape (H, W), uint8
             Images a (left) and b (right), same size.
         features_a, features_b : Features, optional
-            Already detected features (detected here when omitted).
+            Already detected features (detected here when omitted; b's only
+            where :meth:`needs_features_b`).
         direction, offset : array_like, shape (2,)
             Epipolar geometry, as for `match_features`.
         refine : bool, optional
@@ -160,9 +173,9 @@ class StereoMatcher:
             raise ValueError(f'the images differ in size: {gray_a.shape[1]}x{gray_a.shape[0]} '
                              f'and {gray_b.shape[1]}x{gray_b.shape[0]}')
         features_a = self.detect(gray_a, timings=timings) if features_a is None else features_a
-        horizontal = np.allclose(direction, (1.0, 0.0), atol=1e-9)
+        horizontal = _horizontal(direction)
         offset_px = np.asarray(offset, dtype=np.float64).reshape(2)
-        if self.config.detector == 'row_search' and horizontal and offset_px[1] == 0.0:
+        if not self.needs_features_b(direction, offset):
             matches = match_along_rows(gray_a, gray_b, features_a, self.config,
                                        float(offset_px[0]), timings)
         else:
@@ -191,6 +204,11 @@ class StereoMatcher:
             index_b=matches.index_b[kept], distance=matches.distance[kept],
             ratio=matches.ratio[kept], correlation=correlation,
             counts=types.MappingProxyType(counts))
+
+
+def _horizontal(direction: npt.ArrayLike) -> bool:
+    """Whether an epipolar direction is (1, 0): a horizontal pair."""
+    return bool(np.allclose(direction, (1.0, 0.0), atol=1e-9))
 
 
 def _lap(timings, stage, since):
