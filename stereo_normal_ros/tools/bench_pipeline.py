@@ -225,6 +225,11 @@ def pipeline_ratios(size: str, rows: Mapping[str, Mapping[str, Any]]) -> list:
         for figure in ('p50_ms', 'p99_ms', 'max_ms'):
             entry[figure.replace('_ms', '_over_compute')] = (
                 None if row[figure] is None else row[figure] / row['compute_p50_ms'])
+        # What the transport and the executors add to the median, in ms: a
+        # machine twice as fast halves the compute but hardly the copies of
+        # the images, so this figure moves less than the ratio does.
+        entry['p50_minus_compute_ms'] = (
+            None if row['p50_ms'] is None else row['p50_ms'] - row['compute_p50_ms'])
         targets = {}
         for pipeline, figure, bound in TARGETS:
             if pipeline != name or size != _TARGET_SIZE:
@@ -268,6 +273,8 @@ def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> N
         verdicts = ', '.join(f'{target} {"met" if met else "MISSED"}'
                              for target, met in row['targets_met'].items())
         which = 'of the size' if row['pipeline'] == 'transport only' else 'interleaved with it'
+        added = '' if row['p50_minus_compute_ms'] is None or row['pipeline'] == 'transport only' \
+            else f' (p50 {row["p50_minus_compute_ms"]:+.1f} ms)'
         print(f'  {row["size"]:<9} {row["pipeline"]} over the median of the compute frames '
               f'{which} ({_ms(compute_ms[(row["size"], row["pipeline"])])} ms): {ratios}'
-              + (f'; targets: {verdicts}' if verdicts else ''))
+              + added + (f'; targets: {verdicts}' if verdicts else ''))

@@ -84,6 +84,8 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
         assert row['pipeline'] == latency['pipeline']
         assert row['p50_over_compute'] == pytest.approx(
             latency['p50_ms'] / latency['compute_p50_ms'])
+        assert row['p50_minus_compute_ms'] == pytest.approx(
+            latency['p50_ms'] - latency['compute_p50_ms'])
         assert 0 < latency['compute_p50_ms'] <= compute['max_ms']
         assert row['targets_met'] == {}       # judged at 1280x720 only
 
