@@ -8,12 +8,18 @@ it adds its sub-parser(s) and sets ``func`` (called with the parsed
 arguments, returning the exit code). A user's mistake (bad file, bad value)
 raises ``ValueError`` or ``OSError``, a missing optional package
 ``MissingDependencyError``; each is printed as one ``error:`` line with
-exit code 2, never as a traceback.
+exit code 2, never as a traceback. Ctrl-C ends a command with exit code 130,
+SIGTERM (``kill``, ``timeout``) with 143, both quietly and after the
+command's own clean-up: the nodes and relays it started are stopped, not
+left running on the domain.
 """
 
 import argparse
+import contextlib
 import importlib
+import signal
 import sys
+import threading
 
 from stereo_normal_ros.tools.dependencies import MissingDependencyError
 
@@ -42,15 +48,38 @@ def build_parser():
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the command is, so that its clean-up runs as for Ctrl-C."""
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """Raise :class:`Terminated` on SIGTERM while the command runs (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminate(signum, frame):
+        raise Terminated()
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv=None):
     """Parse ``argv`` and run the chosen command; return its exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with _terminate_as_interrupt():
+            return int(args.func(args) or 0)
     except (ValueError, OSError, MissingDependencyError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
+    except Terminated:
+        return 143
     except KeyboardInterrupt:
         return 130
 
