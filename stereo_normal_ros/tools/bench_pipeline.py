@@ -19,7 +19,12 @@ Per image size, from the same frames in one run:
 - **transport only**: the same frames to a bare rclpy relay that answers
   each pair of images with an empty cloud
   (:mod:`stereo_normal_ros.tools.bench_transport`): what the image
-  transport alone costs, the floor under both pipelines.
+  transport alone costs, the floor under both pipelines;
+- **first image only**: the same relay answering at each frame's left
+  image: the transport no pipeline can hide, as none of its work can start
+  before the first image is in. ``1 +`` its median over the compute's is
+  the least median-to-compute ratio a pipeline can have
+  (``p50_floor_over_compute``).
 
 Each pipeline's frames are timed in :data:`SEGMENTS` segments, each right
 after as many compute frames (the in-process nodes stay up, in a namespace
@@ -55,6 +60,7 @@ from typing import Any, Dict, Mapping, Sequence
 
 import numpy as np
 
+from stereo_normal_ros.tools.bench_transport import FIRST_IMAGE, TRANSPORT
 from stereo_normal_ros.tools.pipeline_timers import InProcess, Subprocesses, wait_for_kernels
 
 __all__ = ['SEGMENTS', 'TARGETS', 'pipeline_ratios', 'print_report', 'restamped', 'run',
@@ -165,14 +171,15 @@ def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
             compute = {'frames': len(compute_times), **_percentiles(compute_times),
                        'pairs': int(np.median(compute_pairs))}
             result['compute'].append({'size': size, 'encoding': encoding, **compute})
-            floor = transport_floor(folder, messages, frames, rate_hz)
-            seconds = floor.pop('seconds')
-            row = {**floor, 'pairs': 0, **_percentiles(seconds), 'to_pairs_p50_ms': None,
-                   'compute_p50_ms': compute['p50_ms']}
-            rows[row['pipeline']] = row
-            result['latency'].append({'size': size, 'encoding': encoding,
-                                      'image_bytes': int(left.nbytes), 'profile': profile,
-                                      **row})
+            for first_image in (False, True):
+                floor = transport_floor(folder, messages, frames, rate_hz, first_image)
+                seconds = floor.pop('seconds')
+                row = {**floor, 'pairs': 0, **_percentiles(seconds), 'to_pairs_p50_ms': None,
+                       'compute_p50_ms': compute['p50_ms']}
+                rows[row['pipeline']] = row
+                result['latency'].append({'size': size, 'encoding': encoding,
+                                          'image_bytes': int(left.nbytes), 'profile': profile,
+                                          **row})
         result['pipeline_ratios'] += pipeline_ratios(size, rows)
     return result
 
@@ -230,6 +237,11 @@ def pipeline_ratios(size: str, rows: Mapping[str, Mapping[str, Any]]) -> list:
         # the images, so this figure moves less than the ratio does.
         entry['p50_minus_compute_ms'] = (
             None if row['p50_ms'] is None else row['p50_ms'] - row['compute_p50_ms'])
+        # No work can start before the first image is in: a pipeline's
+        # median is at least the compute's plus that image's transport.
+        entry['p50_floor_over_compute'] = (
+            1.0 + entry['p50_over_compute'] if name == FIRST_IMAGE
+            and entry['p50_over_compute'] is not None else None)
         targets = {}
         for pipeline, figure, bound in TARGETS:
             if pipeline != name or size != _TARGET_SIZE:
@@ -253,15 +265,15 @@ def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> N
     print(f'image-in to points-out at {rate_hz:g} Hz ({encoding} images, reliable; '
           f'{profile} transports in every process; OpenCV default threads), against the '
           'compute of the same frames in this process (matcher + kernel, no transport):')
-    print(f'  {"size":<9} {"pipeline":<14} {"frames":>7} {"pairs":>6} {"p50 ms":>8} '
+    print(f'  {"size":<9} {"pipeline":<16} {"frames":>7} {"pairs":>6} {"p50 ms":>8} '
           f'{"p99 ms":>8} {"max ms":>8} {"to pairs p50":>13}')
     for row in result['compute']:
-        print(f'  {row["size"]:<9} {"compute":<14} {row["frames"]:>7} {row["pairs"]:>6} '
+        print(f'  {row["size"]:<9} {"compute":<16} {row["frames"]:>7} {row["pairs"]:>6} '
               f'{_ms(row["p50_ms"]):>8} {_ms(row["p99_ms"]):>8} {_ms(row["max_ms"]):>8}')
         for line in result['latency']:
             if line['size'] == row['size']:
                 received = f'{line["received"]}/{line["frames"]}'
-                print(f'  {"":<9} {line["pipeline"]:<14} {received:>7} {"":>6} '
+                print(f'  {"":<9} {line["pipeline"]:<16} {received:>7} {"":>6} '
                       f'{_ms(line["p50_ms"]):>8} {_ms(line["p99_ms"]):>8} '
                       f'{_ms(line["max_ms"]):>8} {_ms(line["to_pairs_p50_ms"]):>13}')
     compute_ms = {(line['size'], line['pipeline']): line['compute_p50_ms']
@@ -272,9 +284,13 @@ def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> N
                            if row[figure + '_over_compute'] is not None)
         verdicts = ', '.join(f'{target} {"met" if met else "MISSED"}'
                              for target, met in row['targets_met'].items())
-        which = 'of the size' if row['pipeline'] == 'transport only' else 'interleaved with it'
-        added = '' if row['p50_minus_compute_ms'] is None or row['pipeline'] == 'transport only' \
+        floors = (TRANSPORT, FIRST_IMAGE)
+        which = 'of the size' if row['pipeline'] in floors else 'interleaved with it'
+        added = '' if row['p50_minus_compute_ms'] is None or row['pipeline'] in floors \
             else f' (p50 {row["p50_minus_compute_ms"]:+.1f} ms)'
+        if row['p50_floor_over_compute'] is not None:
+            added = (f' (so no pipeline\'s p50 goes below {row["p50_floor_over_compute"]:.2f}x '
+                     'the compute)')
         print(f'  {row["size"]:<9} {row["pipeline"]} over the median of the compute frames '
               f'{which} ({_ms(compute_ms[(row["size"], row["pipeline"])])} ms): {ratios}'
               + added + (f'; targets: {verdicts}' if verdicts else ''))

@@ -11,18 +11,32 @@ are in, publishes an empty ``points`` cloud with that stamp; timed from the
 first publish to that cloud's arrival. No matching, no triangulation: the
 image transport, one executor round per image, and a small message back.
 
-The relay runs as ``python -m stereo_normal_ros.tools.bench_transport``.
+With ``--first-image`` the relay answers as soon as the left image of a
+stamp is in (it still takes the right one), and the frame is timed to the
+moment its callback began, which the answer carries (``time.perf_counter``:
+on Linux the one monotonic clock of every process), not to the answer's
+arrival: the bench publishes the right image before it can take an answer.
+That is the part of the transport no pipeline can hide behind its work,
+since none of the work can start before the first image is in: a
+pipeline's median is at least the compute's plus this one's.
+
+The relay runs as ``python -m stereo_normal_ros.tools.bench_transport
+[--first-image]``.
 """
 
 import pathlib
 import struct
 import sys
 import time
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
-__all__ = ['RELAY_NAME', 'main', 'timed_frames', 'transport_floor']
+__all__ = ['AnswerGate', 'FIRST_IMAGE', 'RELAY_NAME', 'TRANSPORT', 'main', 'timed_frames',
+           'transport_floor']
 
 RELAY_NAME = 'bench_image_relay'
+#: The rows' names: the relay answers once both images are in, or once the first is.
+TRANSPORT = 'transport only'
+FIRST_IMAGE = 'first image only'
 _CAMERAS = ('left', 'right')
 _READY_TIMEOUT_S = 30.0
 _DRAIN_TIMEOUT_S = 10.0
@@ -64,15 +78,19 @@ def timed_frames(spin_once: Callable[[float], object], publishers: Mapping[str, 
 
 
 def transport_floor(log_folder: pathlib.Path, messages: Mapping[str, Any], frames: int,
-                    rate_hz: float) -> dict:
+                    rate_hz: float, first_image: bool = False) -> dict:
     """
     Time ``frames`` image pairs at ``rate_hz`` through the bare relay; return the latencies.
+
+    ``first_image``: the relay answers each frame at its left image (both
+    are still published and taken), not once both are in.
 
     Returns
     -------
     dict
-        ``pipeline`` ('transport only'), ``frames``, ``received``,
-        ``rate_hz`` and the seconds of every received frame (``seconds``).
+        ``pipeline`` (:data:`TRANSPORT` or :data:`FIRST_IMAGE`), ``frames``,
+        ``received``, ``rate_hz`` and the seconds of every received frame
+        (``seconds``).
 
     """
     import rclpy
@@ -87,7 +105,8 @@ def transport_floor(log_folder: pathlib.Path, messages: Mapping[str, Any], frame
 
     serialized = {name: serialize_message(messages[name]) for name in _CAMERAS}
     log = log_folder / f'{RELAY_NAME}.log'
-    process = start_logged(['-m', 'stereo_normal_ros.tools.bench_transport'], log)
+    process = start_logged(['-m', 'stereo_normal_ros.tools.bench_transport']
+                           + (['--first-image'] if first_image else []), log)
     context = rclpy.Context()
     node = executor = None
     try:
@@ -101,7 +120,9 @@ def transport_floor(log_folder: pathlib.Path, messages: Mapping[str, Any], frame
         arrived: dict = {}
 
         def on_points(msg: Any) -> None:
-            arrived[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.perf_counter()
+            # The first image's relay says when it took that image.
+            arrived[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = (
+                float(msg.header.frame_id) if first_image else time.perf_counter())
         subscription = node.create_subscription(
             PointCloud2, '/points', on_points,
             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
@@ -138,12 +159,34 @@ def transport_floor(log_folder: pathlib.Path, messages: Mapping[str, Any], frame
         problem = stop_process(process, _STOP_TIMEOUT_S)
     if problem:
         raise OSError(f'the image relay {problem}:\n' + log_tail(log))
-    return {'pipeline': 'transport only', 'frames': frames, 'received': len(seconds),
-            'rate_hz': rate_hz, 'seconds': seconds}
+    return {'pipeline': FIRST_IMAGE if first_image else TRANSPORT, 'frames': frames,
+            'received': len(seconds), 'rate_hz': rate_hz, 'seconds': seconds}
 
 
-def _relay_node() -> Any:
-    """Return the bare relay node (rclpy initialised): both images in, a stamp out."""
+class AnswerGate:
+    """When the relay answers: once every camera of ``answer_at`` is in for a stamp, and once."""
+
+    def __init__(self, answer_at: frozenset):
+        self._answer_at = answer_at
+        self._waiting: dict = {}
+        self._answered: tuple = ()
+
+    def image_in(self, key: tuple, camera: str) -> bool:
+        """Note ``camera``'s image of stamp ``key``; return whether to answer that stamp now."""
+        if self._answered and key <= self._answered:
+            return False            # answered already (or older than an answered one)
+        cameras = self._waiting.setdefault(key, set())
+        cameras.add(camera)
+        if not self._answer_at <= cameras:
+            return False
+        for older in [k for k in self._waiting if k <= key]:
+            del self._waiting[older]
+        self._answered = key
+        return True
+
+
+def _relay_node(answer_at: frozenset) -> Any:
+    """Return the bare relay (rclpy initialised): a stamp out once answer_at's images are in."""
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image, PointCloud2
@@ -151,17 +194,16 @@ def _relay_node() -> Any:
     node = Node(RELAY_NAME)
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     publisher = node.create_publisher(PointCloud2, '/points', reliable)
-    waiting: dict = {}
+    gate = AnswerGate(answer_at)
 
     def on_image(data: bytes, camera: str) -> None:
+        taken = time.perf_counter()
         # The stamp straight from the bytes (after the 4-byte encapsulation).
         key = _STAMP.unpack_from(data, 4)
-        cameras = waiting.setdefault(key, set())
-        cameras.add(camera)
-        if len(cameras) == len(_CAMERAS):
-            for older in [k for k in waiting if k <= key]:
-                del waiting[older]
+        if gate.image_in(key, camera):
             cloud = PointCloud2()
+            if answer_at != frozenset(_CAMERAS):
+                cloud.header.frame_id = repr(taken)
             cloud.header.stamp.sec, cloud.header.stamp.nanosec = key
             publisher.publish(cloud)
     for camera in _CAMERAS:
@@ -171,10 +213,17 @@ def _relay_node() -> Any:
     return node
 
 
-def main() -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Run the relay until SIGINT (as a subprocess of :func:`transport_floor`)."""
     from stereo_normal_ros.tools.ros_env import spin_until_interrupted
-    return spin_until_interrupted(_relay_node)
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args not in ([], ['--first-image']):
+        print('usage: python -m stereo_normal_ros.tools.bench_transport [--first-image]',
+              file=sys.stderr)
+        return 2
+    first_image = bool(args)
+    answer_at = frozenset(_CAMERAS[:1] if first_image else _CAMERAS)
+    return spin_until_interrupted(lambda: _relay_node(answer_at))
 
 
 if __name__ == '__main__':

@@ -65,7 +65,7 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     assert compute['size'] == '741x500' and compute['frames'] == 6 and compute['pairs'] > 300
     assert 0 < compute['p50_ms'] <= compute['p99_ms'] <= compute['max_ms']
     assert [row['pipeline'] for row in result['latency']] == [
-        'two processes', 'one process', 'transport only']
+        'two processes', 'one process', 'transport only', 'first image only']
     for row in result['latency']:
         assert row['size'] == '741x500' and row['encoding'] == 'rgb8' and row['rate_hz'] == 30.0
         assert row['profile'].endswith('fastdds_large_images.xml')
@@ -76,8 +76,10 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
         assert row['frames'] == 3 and 1 <= row['received'] <= 3 and row['pairs'] > 300
         assert 0 < row['to_pairs_p50_ms']
     # The bare relay answers every frame (it does no work to fall behind with).
-    floor = result['latency'][2]
-    assert floor['frames'] == floor['received'] == 3 and floor['to_pairs_p50_ms'] is None
+    floors = result['latency'][2:]
+    for floor in floors:
+        assert floor['frames'] == floor['received'] == 3 and floor['to_pairs_p50_ms'] is None
+        assert floor['compute_p50_ms'] == compute['p50_ms']
     # Two processes: the points come after the pairs (in one, the points go first).
     assert result['latency'][0]['to_pairs_p50_ms'] <= result['latency'][0]['p50_ms']
     for row, latency in zip(result['pipeline_ratios'], result['latency']):
@@ -88,6 +90,10 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
             latency['p50_ms'] - latency['compute_p50_ms'])
         assert 0 < latency['compute_p50_ms'] <= compute['max_ms']
         assert row['targets_met'] == {}       # judged at 1280x720 only
+    # The least ratio a pipeline can have: the compute plus the first image's transport.
+    floors = [row['p50_floor_over_compute'] for row in result['pipeline_ratios']]
+    assert floors[:3] == [None, None, None]
+    assert floors[3] == pytest.approx(1.0 + result['pipeline_ratios'][3]['p50_over_compute'])
 
 
 def test_bench_matcher_refuses_a_missing_profile(commands, capsys, tmp_path):
