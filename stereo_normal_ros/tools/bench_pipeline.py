@@ -24,7 +24,8 @@ Per image size, from the same frames in one run:
   image: the transport no pipeline can hide, as none of its work can start
   before the first image is in. ``1 +`` its median over the compute's is
   the least median-to-compute ratio a pipeline can have
-  (``p50_floor_over_compute``).
+  (``p50_floor_over_compute``); each pipeline's ``p50_above_floor_ms`` says
+  how far its median is above its compute's plus the first image's.
 
 Each pipeline's frames are timed in :data:`SEGMENTS` segments, each right
 after as many compute frames (the in-process nodes stay up, in a namespace
@@ -242,6 +243,11 @@ def pipeline_ratios(size: str, rows: Mapping[str, Mapping[str, Any]]) -> list:
         entry['p50_floor_over_compute'] = (
             1.0 + entry['p50_over_compute'] if name == FIRST_IMAGE
             and entry['p50_over_compute'] is not None else None)
+        # And how far a pipeline's median is above that floor, in ms.
+        first = rows.get(FIRST_IMAGE, {}).get('p50_ms')
+        entry['p50_above_floor_ms'] = (
+            None if name in (TRANSPORT, FIRST_IMAGE) or first is None or row['p50_ms'] is None
+            else row['p50_ms'] - row['compute_p50_ms'] - first)
         targets = {}
         for pipeline, figure, bound in TARGETS:
             if pipeline != name or size != _TARGET_SIZE:
@@ -286,8 +292,13 @@ def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> N
                              for target, met in row['targets_met'].items())
         floors = (TRANSPORT, FIRST_IMAGE)
         which = 'of the size' if row['pipeline'] in floors else 'interleaved with it'
-        added = '' if row['p50_minus_compute_ms'] is None or row['pipeline'] in floors \
-            else f' (p50 {row["p50_minus_compute_ms"]:+.1f} ms)'
+        added = ''
+        if row['p50_minus_compute_ms'] is not None and row['pipeline'] not in floors:
+            added = f' (p50 {row["p50_minus_compute_ms"]:+.1f} ms'
+            if row['p50_above_floor_ms'] is not None:
+                added += (f', {row["p50_above_floor_ms"]:+.1f} ms over the compute plus the '
+                          'first image')
+            added += ')'
         if row['p50_floor_over_compute'] is not None:
             added = (f' (so no pipeline\'s p50 goes below {row["p50_floor_over_compute"]:.2f}x '
                      'the compute)')

@@ -94,6 +94,11 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     floors = [row['p50_floor_over_compute'] for row in result['pipeline_ratios']]
     assert floors[:3] == [None, None, None]
     assert floors[3] == pytest.approx(1.0 + result['pipeline_ratios'][3]['p50_over_compute'])
+    first_image_ms = result['latency'][3]['p50_ms']
+    for row, latency in zip(result['pipeline_ratios'], result['latency']):
+        assert row['p50_above_floor_ms'] == (pytest.approx(
+            latency['p50_ms'] - latency['compute_p50_ms'] - first_image_ms)
+            if latency['pipeline'] in ('two processes', 'one process') else None)
 
 
 def test_bench_matcher_refuses_a_missing_profile(commands, capsys, tmp_path):
