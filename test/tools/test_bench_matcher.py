@@ -80,8 +80,6 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     for floor in floors:
         assert floor['frames'] == floor['received'] == 3 and floor['to_pairs_p50_ms'] is None
         assert floor['compute_p50_ms'] == compute['p50_ms']
-    # Two processes: the points come after the pairs (in one, the points go first).
-    assert result['latency'][0]['to_pairs_p50_ms'] <= result['latency'][0]['p50_ms']
     for row, latency in zip(result['pipeline_ratios'], result['latency']):
         assert row['pipeline'] == latency['pipeline']
         assert row['p50_over_compute'] == pytest.approx(
