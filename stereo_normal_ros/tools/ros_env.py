@@ -461,10 +461,24 @@ def spin_until_interrupted(make_node):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # A repeated SIGINT (stop_process) must not interrupt the clean-up.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def node_command(executable):
+    """
+    Return the arguments of ``python`` that run one of the package's executables, as installed.
+
+    Through :mod:`stereo_normal_ros.ros.executables`, whose signal handlers
+    are in place before anything heavy is imported: a node stopped while it
+    starts ends quietly, as ``ros2 run`` would have it, not with a
+    ``KeyboardInterrupt`` traceback from an import.
+    """
+    return ['-m', 'stereo_normal_ros.ros.executables', executable]
 
 
 def start_logged(arguments, log_path):
@@ -490,9 +504,19 @@ def log_tail(log_path, lines=10):
     return '\n'.join('    ' + line for line in tail) if tail else '    (the log is empty)'
 
 
+#: How often :func:`stop_process` repeats its SIGINT while the child runs, s.
+RESIGNAL_S = 0.5
+
+
 def stop_process(process, timeout_s):
     """
-    Stop a node subprocess: SIGINT, then kill after ``timeout_s``.
+    Stop a node subprocess: SIGINT, again every :data:`RESIGNAL_S`, then kill after ``timeout_s``.
+
+    The SIGINT is repeated because one can be lost: a child started by a
+    tool that a non-interactive shell runs in the background (a CI script,
+    ``nohup``) inherits SIGINT ignored, and ignores it until its own
+    handler is in place (the nodes': a fraction of a second after their
+    start). A second SIGINT changes nothing for a node that has its first.
 
     Returns
     -------
@@ -502,10 +526,16 @@ def stop_process(process, timeout_s):
     """
     if process.poll() is not None:
         return f'had already exited with code {process.returncode}'
-    process.send_signal(signal.SIGINT)
-    try:
-        code = process.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        process.send_signal(signal.SIGINT)
+        try:
+            code = process.wait(timeout=max(0.0, min(RESIGNAL_S,
+                                                     deadline - time.monotonic())))
+            break
+        except subprocess.TimeoutExpired:
+            if time.monotonic() < deadline:
+                continue
         process.kill()
         process.wait()
         return f'did not stop within {timeout_s:g} s of SIGINT and was killed'

@@ -205,3 +205,29 @@ def test_a_child_runs_with_its_output_in_its_log_and_the_tail_is_indented(tmp_pa
     (tmp_path / 'empty.log').write_text('')
     assert ros_env.log_tail(tmp_path / 'empty.log') == '    (the log is empty)'
     assert ros_env.log_tail(tmp_path / 'none.log') == f'    (no log at {tmp_path / "none.log"})'
+
+
+# A child that ignores SIGINT while it starts, as a background job of a
+# non-interactive shell does until its own handler is in place.
+_LATE_HANDLER = """
+import signal, sys, time
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+print('ignoring', flush=True)
+time.sleep(1.0)
+signal.signal(signal.SIGINT, lambda signum, frame: sys.exit(0))
+time.sleep(60)
+"""
+
+
+def test_a_sigint_the_child_ignored_while_it_started_is_sent_again():
+    child = subprocess.Popen([sys.executable, '-c', _LATE_HANDLER], stdout=subprocess.PIPE,
+                             text=True)
+    try:
+        assert child.stdout.readline().strip() == 'ignoring'
+        # The first SIGINT is lost; a later one ends it, long before the kill.
+        assert ros_env.stop_process(child, 10.0) == ''
+        assert child.returncode == 0
+    finally:
+        if child.poll() is None:
+            child.kill()
+        child.communicate()
