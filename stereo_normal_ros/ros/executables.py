@@ -13,6 +13,10 @@ shutting down, and numpy, numba and rclpy take seconds to import on a busy
 machine: a Ctrl-C then must not print a ``KeyboardInterrupt`` traceback.
 This module imports nothing heavy itself; the node modules are imported by
 the functions below, after the handler is in place.
+
+``python -m stereo_normal_ros.ros.executables <executable> [--ros-args ...]``
+runs an executable the same way without an install (the package's tools
+start their nodes so).
 """
 
 import os
@@ -66,3 +70,25 @@ def stereo_pipeline_node() -> NoReturn:
     """Run the matcher and the triangulation node in one process (``stereo_pipeline_node``)."""
     from stereo_normal_ros.ros.pipeline_node import main
     exit_now(main())
+
+
+#: The executables by name, as ``setup.py`` installs them.
+EXECUTABLES = {'triangulation_node': triangulation_node,
+               'stereo_matcher_node': stereo_matcher_node,
+               'stereo_pipeline_node': stereo_pipeline_node}
+
+
+def run_by_name(argv: list) -> NoReturn:
+    """Run the executable ``argv[1]`` with the arguments after it (``python -m`` this module)."""
+    name = argv[1] if len(argv) > 1 else ''
+    if name not in EXECUTABLES:
+        print('usage: python -m stereo_normal_ros.ros.executables '
+              f'{{{",".join(EXECUTABLES)}}} [--ros-args ...]', file=sys.stderr)
+        exit_now(2)
+    # rclpy reads the ROS arguments from sys.argv, as under the installed script.
+    del argv[1]
+    EXECUTABLES[name]()
+
+
+if __name__ == '__main__':
+    run_by_name(sys.argv)

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 from stereo_normal_ros.tools.ros_env import (
-    default_config_file, log_tail, start_logged, stop_process, wait_for_participant)
+    default_config_file, log_tail, node_command, start_logged, stop_process,
+    wait_for_participant)
 
 
 #: History depth of both SUTs' input subscriptions and output publishers (the
@@ -72,7 +73,11 @@ class SutProcess:
                        '--input', self.input_topic, '--output', self.output_topic,
                        '--depth', str(depth)]
         else:
-            command = ['-m', 'stereo_normal_ros.ros.triangulation_node', '--ros-args',
+            # cProfile writes its file at a normal interpreter exit, which
+            # the executables skip (os._exit): profiled, the module runs.
+            node = (['-m', 'stereo_normal_ros.ros.triangulation_node'] if profile
+                    else node_command('triangulation_node'))
+            command = [*node, '--ros-args',
                        '--params-file', str(default_config_file()),
                        '-p', f'keypoint_qos_depth:={depth}',
                        '-r', f'keypoint_pairs:={self.input_topic}',

@@ -60,7 +60,8 @@ from stereo_normal_ros.tools.demo_report import DemoError
 from stereo_normal_ros.tools.demo_session import DemoSession
 from stereo_normal_ros.tools.dependencies import require
 from stereo_normal_ros.tools.ros_env import (
-    configure_ros_environment, default_config_file, domain_note, start_logged, stop_process)
+    configure_ros_environment, default_config_file, domain_note, node_command, start_logged,
+    stop_process)
 from stereo_normal_ros.tools.scene import load_node_parameters, NODE_NAME, RoverScene
 import yaml
 
@@ -190,6 +191,6 @@ def _write_node_parameters(config: Union[str, pathlib.Path], node_name: str,
 def _start_node(params_path: pathlib.Path, log_path: pathlib.Path,
                 node_name: str) -> subprocess.Popen:
     """Start the node as `node_name` on `params_path`, its output going to `log_path`."""
-    return start_logged(['-m', 'stereo_normal_ros.ros.triangulation_node', '--ros-args',
+    return start_logged([*node_command('triangulation_node'), '--ros-args',
                          '-r', f'__node:={node_name}', '--params-file', str(params_path)],
                         log_path)

@@ -19,15 +19,15 @@ import time
 
 import numpy as np
 from stereo_normal_ros.tools.ros_env import (
-    log_tail, shut_down_client, start_logged, stop_process, wait_for_participant)
+    log_tail, node_command, shut_down_client, start_logged, stop_process, wait_for_participant)
 import yaml
 
 MATCHER_NAME = 'stereo_keypoint_matcher'
 TRIANGULATION_NAME = 'stereo_normal_triangulation'
 PIPELINE_NAME = 'stereo_pipeline'
-_MODULES = {MATCHER_NAME: 'stereo_normal_ros.ros.matcher_node',
-            TRIANGULATION_NAME: 'stereo_normal_ros.ros.triangulation_node'}
-_SINGLE_PROCESS_MODULES = {PIPELINE_NAME: 'stereo_normal_ros.ros.pipeline_node'}
+# The executables (ros/executables.py) each node runs as.
+_EXECUTABLES = {MATCHER_NAME: 'stereo_matcher_node', TRIANGULATION_NAME: 'triangulation_node'}
+_SINGLE_PROCESS_EXECUTABLES = {PIPELINE_NAME: 'stereo_pipeline_node'}
 # A node that has not exited this long after SIGINT is killed (a hang guard).
 _STOP_TIMEOUT_S = 30.0
 # The longest wait for a node's DDS participant before ours is made anyway.
@@ -111,17 +111,17 @@ class Pipeline:
         self.context = self.node = self.executor = None
         try:
             self._start(parameters_file, log_folder, infos,
-                        _SINGLE_PROCESS_MODULES if single_process else _MODULES)
+                        _SINGLE_PROCESS_EXECUTABLES if single_process else _EXECUTABLES)
         except BaseException:
             # Whatever did start (a node process, the client) is stopped again.
             self.close()
             raise
 
-    def _start(self, parameters_file, log_folder, infos, modules):
-        for name, module in modules.items():
+    def _start(self, parameters_file, log_folder, infos, executables):
+        for name, executable in executables.items():
             self.logs[name] = log_folder / f'{name}.log'
             self.processes[name] = start_logged(
-                ['-m', module, '--ros-args', '--params-file', str(parameters_file)],
+                [*node_command(executable), '--ros-args', '--params-file', str(parameters_file)],
                 self.logs[name])
         # Our participant after the nodes' (a wait_for_participant: seconds less
         # discovery); a node that exits or hangs is found out by the waits after.
