@@ -226,6 +226,7 @@ def pipeline_ratios(size: str, rows: Mapping[str, Mapping[str, Any]]) -> list:
     A row's compute median is its ``compute_p50_ms``: that of the compute
     frames interleaved with its own (the transport's: of all of them).
     """
+    first = rows.get(FIRST_IMAGE, {}).get('p50_ms')
     ratios = []
     for name, row in rows.items():
         entry = {'size': size, 'pipeline': name, 'received': row['received'],
@@ -244,7 +245,6 @@ def pipeline_ratios(size: str, rows: Mapping[str, Mapping[str, Any]]) -> list:
             1.0 + entry['p50_over_compute'] if name == FIRST_IMAGE
             and entry['p50_over_compute'] is not None else None)
         # And how far a pipeline's median is above that floor, in ms.
-        first = rows.get(FIRST_IMAGE, {}).get('p50_ms')
         entry['p50_above_floor_ms'] = (
             None if name in (TRANSPORT, FIRST_IMAGE) or first is None or row['p50_ms'] is None
             else row['p50_ms'] - row['compute_p50_ms'] - first)
@@ -293,15 +293,14 @@ def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> N
         floors = (TRANSPORT, FIRST_IMAGE)
         which = 'of the size' if row['pipeline'] in floors else 'interleaved with it'
         added = ''
-        if row['p50_minus_compute_ms'] is not None and row['pipeline'] not in floors:
-            added = f' (p50 {row["p50_minus_compute_ms"]:+.1f} ms'
-            if row['p50_above_floor_ms'] is not None:
-                added += (f', {row["p50_above_floor_ms"]:+.1f} ms over the compute plus the '
-                          'first image')
-            added += ')'
         if row['p50_floor_over_compute'] is not None:
             added = (f' (so no pipeline\'s p50 goes below {row["p50_floor_over_compute"]:.2f}x '
                      'the compute)')
+        elif row['p50_minus_compute_ms'] is not None and row['pipeline'] not in floors:
+            above = row['p50_above_floor_ms']
+            added = f' (p50 {row["p50_minus_compute_ms"]:+.1f} ms' + (
+                '' if above is None else f', {above:+.1f} ms over the compute plus the first '
+                'image') + ')'
         print(f'  {row["size"]:<9} {row["pipeline"]} over the median of the compute frames '
               f'{which} ({_ms(compute_ms[(row["size"], row["pipeline"])])} ms): {ratios}'
               + added + (f'; targets: {verdicts}' if verdicts else ''))

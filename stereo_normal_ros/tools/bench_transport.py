@@ -13,12 +13,13 @@ image transport, one executor round per image, and a small message back.
 
 With ``--first-image`` the relay answers as soon as the left image of a
 stamp is in (it still takes the right one), and the frame is timed to the
-moment its callback began, which the answer carries (``time.perf_counter``:
-on Linux the one monotonic clock of every process), not to the answer's
-arrival: the bench publishes the right image before it can take an answer.
-That is the part of the transport no pipeline can hide behind its work,
-since none of the work can start before the first image is in: a
-pipeline's median is at least the compute's plus this one's.
+moment that image's callback began, which every answer carries in its
+``frame_id`` (``time.perf_counter``: on Linux the one monotonic clock of
+every process), not to the answer's arrival: the bench publishes the right
+image before it can take an answer. That is the part of the transport no
+pipeline can hide behind its work, since none of the work can start before
+the first image is in: a pipeline's median is at least the compute's plus
+this one's.
 
 The relay runs as ``python -m stereo_normal_ros.tools.bench_transport
 [--first-image]``.
@@ -185,8 +186,8 @@ class AnswerGate:
         return True
 
 
-def _relay_node(answer_at: frozenset) -> Any:
-    """Return the bare relay (rclpy initialised): a stamp out once answer_at's images are in."""
+def _relay_node(first_image: bool) -> Any:
+    """Return the bare relay (rclpy initialised): a stamp out once its images are in."""
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image, PointCloud2
@@ -194,7 +195,7 @@ def _relay_node(answer_at: frozenset) -> Any:
     node = Node(RELAY_NAME)
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     publisher = node.create_publisher(PointCloud2, '/points', reliable)
-    gate = AnswerGate(answer_at)
+    gate = AnswerGate(frozenset(_CAMERAS[:1] if first_image else _CAMERAS))
 
     def on_image(data: bytes, camera: str) -> None:
         taken = time.perf_counter()
@@ -202,8 +203,7 @@ def _relay_node(answer_at: frozenset) -> Any:
         key = _STAMP.unpack_from(data, 4)
         if gate.image_in(key, camera):
             cloud = PointCloud2()
-            if answer_at != frozenset(_CAMERAS):
-                cloud.header.frame_id = repr(taken)
+            cloud.header.frame_id = repr(taken)
             cloud.header.stamp.sec, cloud.header.stamp.nanosec = key
             publisher.publish(cloud)
     for camera in _CAMERAS:
@@ -221,9 +221,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print('usage: python -m stereo_normal_ros.tools.bench_transport [--first-image]',
               file=sys.stderr)
         return 2
-    first_image = bool(args)
-    answer_at = frozenset(_CAMERAS[:1] if first_image else _CAMERAS)
-    return spin_until_interrupted(lambda: _relay_node(answer_at))
+    return spin_until_interrupted(lambda: _relay_node(first_image=bool(args)))
 
 
 if __name__ == '__main__':

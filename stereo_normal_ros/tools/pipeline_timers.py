@@ -201,7 +201,6 @@ class Subprocesses:
         self._serialized = {name: serialize_message(message)
                             for name, message in messages.items()}
         self._sent: dict = {}
-        self._sent_count = 0
         self.pipeline = Pipeline(parameters_file, log_folder, infos,
                                  single_process=single_process)
         try:
@@ -230,8 +229,7 @@ class Subprocesses:
         self._sent.update(timed_frames(
             lambda timeout: pipeline.executor.spin_once(timeout_sec=timeout),
             pipeline.image_pubs, self._serialized, arrived, count, rate_hz, drain,
-            already_sent=self._sent_count))
-        self._sent_count += count
+            already_sent=len(self._sent)))
 
     def result(self) -> dict:
         """

@@ -527,15 +527,14 @@ def stop_process(process, timeout_s):
     if process.poll() is not None:
         return f'had already exited with code {process.returncode}'
     deadline = time.monotonic() + timeout_s
-    while True:
+    while (left := deadline - time.monotonic()) > 0.0:
         process.send_signal(signal.SIGINT)
         try:
-            code = process.wait(timeout=max(0.0, min(RESIGNAL_S,
-                                                     deadline - time.monotonic())))
+            code = process.wait(timeout=min(RESIGNAL_S, left))
             break
         except subprocess.TimeoutExpired:
-            if time.monotonic() < deadline:
-                continue
+            pass
+    else:
         process.kill()
         process.wait()
         return f'did not stop within {timeout_s:g} s of SIGINT and was killed'
