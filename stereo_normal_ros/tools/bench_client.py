@@ -476,9 +476,10 @@ class Session:
         self.profiles: dict = {}
         self._read_profile = read_profile
         try:
-            self.processes = [SutProcess(kind, depth, self._log_dir.name,
-                                         profile=read_profile is not None)
-                              for kind in kinds]
+            # One at a time into the list: close() stops what did start.
+            for kind in kinds:
+                self.processes.append(SutProcess(kind, depth, self._log_dir.name,
+                                                 profile=read_profile is not None))
             # The measurer's participant after the SUTs' (see wait_for_participant:
             # seconds less discovery); one that exits is found out by wait_ready.
             for process in self.processes:

@@ -106,10 +106,10 @@ def transport_floor(log_folder: pathlib.Path, messages: Mapping[str, Any], frame
 
     serialized = {name: serialize_message(messages[name]) for name in _CAMERAS}
     log = log_folder / f'{RELAY_NAME}.log'
-    process = start_logged(['-m', 'stereo_normal_ros.tools.bench_transport']
-                           + (['--first-image'] if first_image else []), log)
     context = rclpy.Context()
     node = executor = None
+    process = start_logged(['-m', 'stereo_normal_ros.tools.bench_transport']
+                           + (['--first-image'] if first_image else []), log)
     try:
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node('bench_transport_client', context=context)

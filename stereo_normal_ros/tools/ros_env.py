@@ -30,6 +30,7 @@ process exits; the domains are :data:`DOMAIN_IDS`, 1..101 (the range whose
 ports stay below Linux's ephemeral ports).
 """
 
+import contextlib
 from dataclasses import dataclass
 import errno
 import fcntl
@@ -40,6 +41,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 __all__ = ['child_environment', 'claimed_domain', 'configure_ros_environment',
@@ -481,17 +483,58 @@ def node_command(executable):
     return ['-m', 'stereo_normal_ros.ros.executables', executable]
 
 
-def start_logged(arguments, log_path):
+#: How long :func:`start_logged` gives a child it stops again (a signal came meanwhile), s.
+_STARTING_STOP_TIMEOUT_S = 10.0
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """
+    Hold SIGINT and SIGTERM back while the body runs; yield the list of those that came.
+
+    Only in the main thread (where Python runs signal handlers), and only
+    signals the process does not ignore.
+    """
+    came: list = []
+    if threading.current_thread() is not threading.main_thread():
+        yield came
+        return
+    previous = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM)}
+
+    def hold(signum, frame):
+        came.append(signum)
+    for signum, handler in previous.items():
+        if handler is not signal.SIG_IGN:
+            signal.signal(signum, hold)
+    try:
+        yield came
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def start_logged(arguments, log_path, environment=None):
     """
     Start ``python <arguments>`` as a child of this tool, its output to ``log_path``.
 
     stdin is closed, stdout and stderr go to the log, the environment is
-    :func:`child_environment`'s. Returns the ``subprocess.Popen``.
+    :func:`child_environment`'s with ``environment`` (a dict) added.
+    Returns the ``subprocess.Popen``.
+
+    A Ctrl-C or SIGTERM that comes while the child is being started would
+    end the tool inside ``Popen``, before the caller holds the child to
+    stop it: such a signal waits until the child exists, which is then
+    stopped (:func:`stop_process`), and only then reaches the tool.
     """
-    with open(log_path, 'wb') as log:
-        return subprocess.Popen([sys.executable, *arguments], stdin=subprocess.DEVNULL,
-                                stdout=log, stderr=subprocess.STDOUT,
-                                env=child_environment())
+    env = child_environment()
+    env.update(environment or {})
+    with open(log_path, 'wb') as log, _signals_held() as came:
+        process = subprocess.Popen([sys.executable, *arguments], stdin=subprocess.DEVNULL,
+                                   stdout=log, stderr=subprocess.STDOUT, env=env)
+    if came:
+        stop_process(process, _STARTING_STOP_TIMEOUT_S)
+        signal.raise_signal(came[0])
+    return process
 
 
 def log_tail(log_path, lines=10):
