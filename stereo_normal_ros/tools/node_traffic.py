@@ -15,15 +15,13 @@ matches, and records every answer's stamp and arrival time.
 """
 
 import pathlib
-import subprocess
-import sys
 import threading
 import time
 from typing import Dict, List, Optional
 
 import numpy as np
 
-from stereo_normal_ros.tools.ros_env import child_environment, default_config_file
+from stereo_normal_ros.tools.ros_env import default_config_file, node_command, start_logged
 
 __all__ = ['INPUT_PERIOD_S', 'NODES', 'NodeProcess', 'Traffic']
 
@@ -39,13 +37,6 @@ _DEPTH = 10
 _IMAGE_SIZE = (240, 320)
 _DISPARITY_PX = 12
 _STAMP_ORIGIN_S = 1_767_225_600
-
-
-def _console_script(executable: str) -> str:
-    """Return the ``python -c`` text of the executable's console script."""
-    return ('import sys\n'
-            f'from stereo_normal_ros.ros.executables import {executable} as main\n'
-            'sys.exit(main())\n')
 
 
 class NodeProcess:
@@ -67,16 +58,12 @@ class NodeProcess:
 
     def __init__(self, node: str, namespace: str, log_path: pathlib.Path,
                  environment: Optional[Dict[str, str]] = None) -> None:
-        executable = NODES[node][2]
-        env = child_environment()
-        env.update(environment or {})
         self.log_path = pathlib.Path(log_path)
         self.started = time.monotonic()
-        with open(self.log_path, 'wb') as log:
-            self.process = subprocess.Popen(
-                [sys.executable, '-c', _console_script(executable), '--ros-args',
-                 '--params-file', str(default_config_file()), '-r', f'__ns:={namespace}'],
-                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env)
+        self.process = start_logged(
+            [*node_command(NODES[node][2]), '--ros-args', '--params-file',
+             str(default_config_file()), '-r', f'__ns:={namespace}'],
+            self.log_path, environment)
 
     def output(self) -> str:
         """Return what the process wrote so far."""
