@@ -152,12 +152,16 @@ class InProcess:
             for name, message in self._messages.items():
                 self.matcher.matching.on_image(message, name)
             # The matcher's thread matches; the executor's answers the pairs.
+            # It waits in the wait set for them, as a node's executor does:
+            # polling would take the GIL from the matcher's threads (measured:
+            # a 1 ms poll made the compute up to 15 % slower at the median).
             end = time.monotonic() + _FRAME_TIMEOUT_S
             while counts['messages_published'] != published + 1:
-                if time.monotonic() > end:
+                left = end - time.monotonic()
+                if left <= 0:
                     raise OSError(f'the in-process pipeline gave no points for frame '
                                   f'{self._frame} in {_FRAME_TIMEOUT_S:g} s')
-                self.executor.spin_once(timeout_sec=0.001)
+                self.executor.spin_once(timeout_sec=left)
             times.append(time.perf_counter() - started)
             pairs.append(counts['pairs_received'] - received)
         return times, pairs
