@@ -29,7 +29,8 @@ and resized to 1280 x 720:
   (:mod:`stereo_normal_ros.tools.bench_decode`).
 - Latency image-in to points-out through the two-process and the
   single-process pipelines, against the in-process compute of the same
-  frames (:mod:`stereo_normal_ros.tools.bench_pipeline`): images published
+  frames at the same rate, and back to back
+  (:mod:`stereo_normal_ros.tools.bench_pipeline`): images published
   at ``--rate`` Hz, the launch files' default transports (the shipped Fast
   DDS profile) in every process, the same disparity range.
 """

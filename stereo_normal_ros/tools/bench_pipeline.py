@@ -11,7 +11,9 @@ Per image size, from the same frames in one run:
   them into the serialized ``points`` message (the nodes of
   :func:`stereo_normal_ros.ros.pipeline_node.make_pipeline`, not spun;
   OpenCV's default threads, as in the nodes;
-  :class:`stereo_normal_ros.tools.pipeline_timers.InProcess`);
+  :class:`stereo_normal_ros.tools.pipeline_timers.InProcess`), the frames
+  handed over at the camera rate, as the pipelines get them (the nodes idle
+  between them), and the same count back to back (the machine kept busy);
 - **two processes**: the matcher and the triangulation node as subprocesses
   (:class:`stereo_normal_ros.tools.real_pipeline.Pipeline`);
 - **one process**: ``stereo_pipeline_node`` as a subprocess (the pairs pass
@@ -22,17 +24,26 @@ Per image size, from the same frames in one run:
   transport alone costs, the floor under both pipelines;
 - **first image only**: the same relay answering at each frame's left
   image: the transport no pipeline can hide, as none of its work can start
-  before the first image is in. ``1 +`` its median over the compute's is
-  the least median-to-compute ratio a pipeline can have
-  (``p50_floor_over_compute``); each pipeline's ``p50_above_floor_ms`` says
-  how far its median is above its compute's plus the first image's.
+  before the first image is in. Its median plus the back-to-back
+  compute's, over the compute's at the camera rate, is the least
+  median-to-compute ratio a pipeline can have (``p50_floor_over_compute``),
+  since its work can neither start before that image is in nor go faster
+  than on a busy machine; each pipeline's ``p50_above_floor_ms`` says how
+  far its median is above the back-to-back compute's plus the first image's.
 
 Each pipeline's frames are timed in :data:`SEGMENTS` segments, each right
-after as many compute frames (the in-process nodes stay up, in a namespace
-of their own), and its ratios are taken over the median of the compute
-frames interleaved with it: a shared machine whose speed drifts during the
-run (by 1.9x from one minute to the next, on the 2-core VMs this was
-written on) slows both alike. The compute row holds all of its frames (twice ``frames``).
+after as many compute frames back to back and as many at the camera rate
+(the in-process nodes stay up, in a namespace of their own), and its ratios
+are taken over the median of the compute frames at the camera rate
+interleaved with it: the same frames at the same rate, so that the ratio is
+the transport's and the executors' share alone. A machine that idles
+between frames wakes slower: on the 2-core VMs this was written on, the
+compute at 30 Hz took 1.1-1.6x its back-to-back time at the median, and
+``p50_over_back_to_back_compute`` gives that ratio too. Interleaving also
+makes a shared machine whose speed drifts during the run (by 1.9x from one
+minute to the next on those VMs) slow both sides alike. The compute rows
+(one at the camera rate, ``rate_hz`` None for back to back) hold all of
+their frames (twice ``frames`` each).
 
 Through the pipelines, this process is the camera driver: it publishes both
 images (reliable, as the matcher subscribes them) at a fixed rate (30 Hz by
@@ -48,8 +59,8 @@ keeps freed memory for reuse, as the nodes' processes do
 2-core VM), and runs with the launch files' default transports: the shipped
 Fast DDS profile (``config/fastdds_large_images.xml``), unless
 ``--fastdds-profile`` names another or '' (none). The ratios of the
-pipelines' percentiles to the compute median are the transport's and the
-executor's share; the targets at 1280 x 720: one process p50 <= 1.25x, p99
+pipelines' percentiles to the median of the compute at the camera rate are
+the transport's and the executors' share; the targets at 1280 x 720: one process p50 <= 1.25x, p99
 <= 2x, no frame over 100 ms; two processes p99 <= 3x.
 """
 
@@ -152,7 +163,7 @@ def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
             parameters = write_parameters(folder / 'parameters.yaml', calibration,
                                           matcher_settings)
             rows = {}
-            compute_times: list = []
+            compute_times: dict = {rate_hz: [], None: []}
             compute_pairs: list = []
             own = InProcess(parameters, infos, messages)
             try:
@@ -161,7 +172,8 @@ def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
                     row, times, pairs = _interleaved(own, Subprocesses(
                         parameters, folder, infos, messages, single_process, _WARM_UP_FRAMES),
                         frames, rate_hz)
-                    compute_times += times
+                    for pace in compute_times:
+                        compute_times[pace] += times[pace]
                     compute_pairs += pairs
                     rows[row['pipeline']] = row
                     result['latency'].append({'size': size, 'encoding': encoding,
@@ -169,14 +181,17 @@ def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
                                               'profile': profile, **row})
             finally:
                 own.close()
-            compute = {'frames': len(compute_times), **_percentiles(compute_times),
-                       'pairs': int(np.median(compute_pairs))}
-            result['compute'].append({'size': size, 'encoding': encoding, **compute})
+            computes = {pace: {'size': size, 'encoding': encoding, 'rate_hz': pace,
+                               'frames': len(times), **_percentiles(times),
+                               'pairs': int(np.median(compute_pairs))}
+                        for pace, times in compute_times.items()}
+            result['compute'] += computes.values()
             for first_image in (False, True):
                 floor = transport_floor(folder, messages, frames, rate_hz, first_image)
                 seconds = floor.pop('seconds')
                 row = {**floor, 'pairs': 0, **_percentiles(seconds), 'to_pairs_p50_ms': None,
-                       'compute_p50_ms': compute['p50_ms']}
+                       'compute_p50_ms': computes[rate_hz]['p50_ms'],
+                       'back_to_back_compute_p50_ms': computes[None]['p50_ms']}
                 rows[row['pipeline']] = row
                 result['latency'].append({'size': size, 'encoding': encoding,
                                           'image_bytes': int(left.nbytes), 'profile': profile,
@@ -187,21 +202,25 @@ def run(frame_sets: Sequence[tuple], frames: int, rate_hz: float = 30.0,
 
 def _interleaved(own: Any, through: Any, frames: int, rate_hz: float) -> tuple:
     """
-    Time ``frames`` frames through a pipeline, in :data:`SEGMENTS`, each after as many compute.
+    Time ``frames`` frames through a pipeline in :data:`SEGMENTS`, each after as many compute.
 
-    Returns the pipeline's row (with ``compute_p50_ms``: the median of the
-    compute frames interleaved with it), and those frames' seconds and pairs.
+    Before each segment, as many compute frames back to back, then as many
+    at the camera rate. Returns the pipeline's row (``compute_p50_ms``: the
+    median of the compute frames at the camera rate interleaved with it,
+    ``back_to_back_compute_p50_ms`` that of the others), those compute
+    frames' seconds (``{rate_hz: [...], None: [...]}``) and pairs.
     """
     segment = -(-frames // SEGMENTS)
-    times: list = []
+    times: dict = {rate_hz: [], None: []}
     pairs: list = []
     try:
         sent = 0
         while sent < frames:
             count = min(segment, frames - sent)
-            seconds, counts = own.frames(count)
-            times += seconds
-            pairs += counts
+            for pace in (None, rate_hz):
+                seconds, counts = own.frames(count, pace)
+                times[pace] += seconds
+                pairs += counts
             through.frames(count, rate_hz)
             sent += count
         figures = through.result()
@@ -215,7 +234,8 @@ def _interleaved(own: Any, through: Any, frames: int, rate_hz: float) -> tuple:
            'frames': figures['frames'], 'received': figures['received'], 'rate_hz': rate_hz,
            'pairs': figures['pairs'], **_percentiles(figures['seconds']),
            'to_pairs_p50_ms': _percentiles(figures['to_pairs_seconds'])['p50_ms'],
-           'compute_p50_ms': _percentiles(times)['p50_ms']}
+           'compute_p50_ms': _percentiles(times[rate_hz])['p50_ms'],
+           'back_to_back_compute_p50_ms': _percentiles(times[None])['p50_ms']}
     return row, times, pairs
 
 
@@ -224,7 +244,9 @@ def pipeline_ratios(size: str, rows: Mapping[str, Mapping[str, Any]]) -> list:
     Return each pipeline's p50, p99 and max over its compute median, and the targets' verdicts.
 
     A row's compute median is its ``compute_p50_ms``: that of the compute
-    frames interleaved with its own (the transport's: of all of them).
+    frames at the camera rate interleaved with its own (the transport's: of
+    all of them); ``p50_over_back_to_back_compute`` is its median over
+    ``back_to_back_compute_p50_ms``, the compute's on a machine kept busy.
     """
     first = rows.get(FIRST_IMAGE, {}).get('p50_ms')
     ratios = []
@@ -234,20 +256,24 @@ def pipeline_ratios(size: str, rows: Mapping[str, Mapping[str, Any]]) -> list:
         for figure in ('p50_ms', 'p99_ms', 'max_ms'):
             entry[figure.replace('_ms', '_over_compute')] = (
                 None if row[figure] is None else row[figure] / row['compute_p50_ms'])
+        busy = row['back_to_back_compute_p50_ms']
+        entry['p50_over_back_to_back_compute'] = (
+            None if row['p50_ms'] is None else row['p50_ms'] / busy)
         # What the transport and the executors add to the median, in ms: a
         # machine twice as fast halves the compute but hardly the copies of
         # the images, so this figure moves less than the ratio does.
         entry['p50_minus_compute_ms'] = (
             None if row['p50_ms'] is None else row['p50_ms'] - row['compute_p50_ms'])
-        # No work can start before the first image is in: a pipeline's
-        # median is at least the compute's plus that image's transport.
+        # No work can start before the first image is in, nor go faster
+        # than on a machine kept busy: a pipeline's median is at least the
+        # back-to-back compute's plus that image's transport.
         entry['p50_floor_over_compute'] = (
-            1.0 + entry['p50_over_compute'] if name == FIRST_IMAGE
-            and entry['p50_over_compute'] is not None else None)
+            (row['p50_ms'] + busy) / row['compute_p50_ms'] if name == FIRST_IMAGE
+            and row['p50_ms'] is not None else None)
         # And how far a pipeline's median is above that floor, in ms.
         entry['p50_above_floor_ms'] = (
             None if name in (TRANSPORT, FIRST_IMAGE) or first is None or row['p50_ms'] is None
-            else row['p50_ms'] - row['compute_p50_ms'] - first)
+            else row['p50_ms'] - busy - first)
         targets = {}
         for pipeline, figure, bound in TARGETS:
             if pipeline != name or size != _TARGET_SIZE:
@@ -270,16 +296,21 @@ def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> N
     profile = next((row['profile'] for row in result['latency']), '') or 'default Fast DDS'
     print(f'image-in to points-out at {rate_hz:g} Hz ({encoding} images, reliable; '
           f'{profile} transports in every process; OpenCV default threads), against the '
-          'compute of the same frames in this process (matcher + kernel, no transport):')
-    print(f'  {"size":<9} {"pipeline":<16} {"frames":>7} {"pairs":>6} {"p50 ms":>8} '
+          'compute of the same frames in this process (matcher + kernel, no transport), '
+          'at the camera rate and back to back:')
+    print(f'  {"size":<9} {"pipeline":<22} {"frames":>7} {"pairs":>6} {"p50 ms":>8} '
           f'{"p99 ms":>8} {"max ms":>8} {"to pairs p50":>13}')
-    for row in result['compute']:
-        print(f'  {row["size"]:<9} {"compute":<16} {row["frames"]:>7} {row["pairs"]:>6} '
-              f'{_ms(row["p50_ms"]):>8} {_ms(row["p99_ms"]):>8} {_ms(row["max_ms"]):>8}')
+    for size in dict.fromkeys(row['size'] for row in result['compute']):
+        for row in result['compute']:
+            if row['size'] == size:
+                pace = 'back to back' if row['rate_hz'] is None else f'at {row["rate_hz"]:g} Hz'
+                print(f'  {row["size"]:<9} {"compute " + pace:<22} {row["frames"]:>7} '
+                      f'{row["pairs"]:>6} {_ms(row["p50_ms"]):>8} {_ms(row["p99_ms"]):>8} '
+                      f'{_ms(row["max_ms"]):>8}')
         for line in result['latency']:
-            if line['size'] == row['size']:
+            if line['size'] == size:
                 received = f'{line["received"]}/{line["frames"]}'
-                print(f'  {"":<9} {line["pipeline"]:<16} {received:>7} {"":>6} '
+                print(f'  {"":<9} {line["pipeline"]:<22} {received:>7} {"":>6} '
                       f'{_ms(line["p50_ms"]):>8} {_ms(line["p99_ms"]):>8} '
                       f'{_ms(line["max_ms"]):>8} {_ms(line["to_pairs_p50_ms"]):>13}')
     compute_ms = {(line['size'], line['pipeline']): line['compute_p50_ms']
@@ -295,12 +326,13 @@ def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> N
         added = ''
         if row['p50_floor_over_compute'] is not None:
             added = (f' (so no pipeline\'s p50 goes below {row["p50_floor_over_compute"]:.2f}x '
-                     'the compute)')
+                     'the compute: this plus the back-to-back compute)')
         elif row['p50_minus_compute_ms'] is not None and row['pipeline'] not in floors:
             above = row['p50_above_floor_ms']
-            added = f' (p50 {row["p50_minus_compute_ms"]:+.1f} ms' + (
-                '' if above is None else f', {above:+.1f} ms over the compute plus the first '
-                'image') + ')'
+            added = (f' (p50 {row["p50_minus_compute_ms"]:+.1f} ms, '
+                     f'{row["p50_over_back_to_back_compute"]:.2f}x the back-to-back compute'
+                     + ('' if above is None else f'; {above:+.1f} ms over that plus the first '
+                        'image') + ')')
         print(f'  {row["size"]:<9} {row["pipeline"]} over the median of the compute frames '
-              f'{which} ({_ms(compute_ms[(row["size"], row["pipeline"])])} ms): {ratios}'
-              + added + (f'; targets: {verdicts}' if verdicts else ''))
+              f'at the camera rate {which} ({_ms(compute_ms[(row["size"], row["pipeline"])])} '
+              f'ms): {ratios}' + added + (f'; targets: {verdicts}' if verdicts else ''))

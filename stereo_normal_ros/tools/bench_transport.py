@@ -29,10 +29,10 @@ import pathlib
 import struct
 import sys
 import time
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
-__all__ = ['AnswerGate', 'FIRST_IMAGE', 'RELAY_NAME', 'TRANSPORT', 'main', 'timed_frames',
-           'transport_floor']
+__all__ = ['AnswerGate', 'FIRST_IMAGE', 'RELAY_NAME', 'TRANSPORT', 'at_rate', 'main',
+           'timed_frames', 'transport_floor']
 
 RELAY_NAME = 'bench_image_relay'
 #: The rows' names: the relay answers once both images are in, or once the first is.
@@ -61,14 +61,9 @@ def timed_frames(spin_once: Callable[[float], object], publishers: Mapping[str, 
     the frames sent before these (their stamps come first).
     """
     from stereo_normal_ros.tools.bench_pipeline import restamped
-    period = 1.0 / rate_hz
     sent = {}
-    first = time.perf_counter() + period
-    for frame in range(frames):
-        due = first + frame * period
-        # Spinning returns at each callback: the answers are taken as they come.
-        while (now := time.perf_counter()) < due:
-            spin_once(due - now)
+    # Spinning returns at each callback: the answers are taken as they come.
+    for frame in at_rate(frames, rate_hz, spin_once):
         key = divmod((already_sent + frame + 1) * 10 ** 7 + 10 ** 9, 10 ** 9)
         frame_bytes = {name: restamped(data, key) for name, data in serialized.items()}
         sent[key] = time.perf_counter()
@@ -76,6 +71,22 @@ def timed_frames(spin_once: Callable[[float], object], publishers: Mapping[str, 
             publishers[name].publish(data)
     drain(lambda: all(key in arrived for key in sent))
     return sent
+
+
+def at_rate(frames: int, rate_hz: float, spin_once: Callable[[float], object]) -> Iterator[int]:
+    """
+    Yield 0 .. ``frames`` - 1, each at its due time at ``rate_hz``, the first a period from now.
+
+    Until then ``spin_once(timeout_s)`` waits (an executor's: it sleeps in
+    the wait set, or returns early at a callback and is called again).
+    """
+    period = 1.0 / rate_hz
+    first = time.perf_counter() + period
+    for frame in range(frames):
+        due = first + frame * period
+        while (now := time.perf_counter()) < due:
+            spin_once(due - now)
+        yield frame
 
 
 def transport_floor(log_folder: pathlib.Path, messages: Mapping[str, Any], frames: int,

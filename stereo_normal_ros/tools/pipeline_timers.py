@@ -138,11 +138,21 @@ class InProcess:
             self.close()
             raise
 
-    def frames(self, count: int) -> tuple[list, list]:
-        """Time ``count`` frames; return their seconds and pair counts."""
+    def frames(self, count: int, rate_hz: float | None = None) -> tuple[list, list]:
+        """
+        Time ``count`` frames; return their seconds and pair counts.
+
+        ``rate_hz``: each frame handed over at its due time at that rate,
+        the nodes idle in between as they are between a camera's frames
+        (this thread waits in the executor, as the camera driver of
+        :class:`Subprocesses` does); None: each right after the last one's
+        points, the machine kept busy.
+        """
+        from stereo_normal_ros.tools.bench_transport import at_rate
         counts = self.triangulation.reporter.counts
         times, pairs = [], []
-        for _ in range(count):
+        for _ in range(count) if rate_hz is None else at_rate(
+                count, rate_hz, lambda timeout: self.executor.spin_once(timeout_sec=timeout)):
             self._frame += 1
             published = counts['messages_published']
             received = counts['pairs_received']

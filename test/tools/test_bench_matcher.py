@@ -60,10 +60,13 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
             [ms / matcher_ms[index] for index, ms in peers[row['peer']]['per_round_ms']]))
     assert [row['target_ratio'] for row in result['ratios']] == [2.5, None]
     # The pipelines, with the launch files' default transports, against their compute.
-    [compute] = result['compute']
-    # Each pipeline's frames interleaved with as many compute frames: 3 and 3.
-    assert compute['size'] == '741x500' and compute['frames'] == 6 and compute['pairs'] > 300
-    assert 0 < compute['p50_ms'] <= compute['p99_ms'] <= compute['max_ms']
+    # At the camera rate, then back to back.
+    compute, busy = result['compute']
+    assert compute['rate_hz'] == 30.0 and busy['rate_hz'] is None
+    for row in compute, busy:
+        # Each pipeline's frames interleaved with as many compute frames of each: 3 and 3.
+        assert row['size'] == '741x500' and row['frames'] == 6 and row['pairs'] > 300
+        assert 0 < row['p50_ms'] <= row['p99_ms'] <= row['max_ms']
     assert [row['pipeline'] for row in result['latency']] == [
         'two processes', 'one process', 'transport only', 'first image only']
     for row in result['latency']:
@@ -80,22 +83,27 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
     for floor in floors:
         assert floor['frames'] == floor['received'] == 3 and floor['to_pairs_p50_ms'] is None
         assert floor['compute_p50_ms'] == compute['p50_ms']
+        assert floor['back_to_back_compute_p50_ms'] == busy['p50_ms']
     for row, latency in zip(result['pipeline_ratios'], result['latency']):
         assert row['pipeline'] == latency['pipeline']
         assert row['p50_over_compute'] == pytest.approx(
             latency['p50_ms'] / latency['compute_p50_ms'])
         assert row['p50_minus_compute_ms'] == pytest.approx(
             latency['p50_ms'] - latency['compute_p50_ms'])
+        assert row['p50_over_back_to_back_compute'] == pytest.approx(
+            latency['p50_ms'] / latency['back_to_back_compute_p50_ms'])
         assert 0 < latency['compute_p50_ms'] <= compute['max_ms']
+        assert 0 < latency['back_to_back_compute_p50_ms'] <= busy['max_ms']
         assert row['targets_met'] == {}       # judged at 1280x720 only
-    # The least ratio a pipeline can have: the compute plus the first image's transport.
+    # The least ratio a pipeline can have: the back-to-back compute plus the
+    # first image's transport, over the compute at the camera rate.
     floors = [row['p50_floor_over_compute'] for row in result['pipeline_ratios']]
     assert floors[:3] == [None, None, None]
-    assert floors[3] == pytest.approx(1.0 + result['pipeline_ratios'][3]['p50_over_compute'])
     first_image_ms = result['latency'][3]['p50_ms']
+    assert floors[3] == pytest.approx((first_image_ms + busy['p50_ms']) / compute['p50_ms'])
     for row, latency in zip(result['pipeline_ratios'], result['latency']):
         assert row['p50_above_floor_ms'] == (pytest.approx(
-            latency['p50_ms'] - latency['compute_p50_ms'] - first_image_ms)
+            latency['p50_ms'] - latency['back_to_back_compute_p50_ms'] - first_image_ms)
             if latency['pipeline'] in ('two processes', 'one process') else None)
 
 

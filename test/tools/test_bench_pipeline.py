@@ -72,3 +72,79 @@ def test_wait_for_kernels_waits_for_nothing_without_numba(tmp_path, monkeypatch)
     pipeline = _Pipeline({'m': tmp_path / 'missing.log'}, [])
     bench_pipeline.wait_for_kernels(pipeline)
     assert pipeline.spins == 0
+
+
+class _Compute:
+    """InProcess's frames(): back to back each takes 1 ms, at a rate 2 ms."""
+
+    def __init__(self, calls):
+        self.calls = calls
+
+    def frames(self, count, rate_hz=None):
+        self.calls.append(('compute', count, rate_hz))
+        return [0.001 if rate_hz is None else 0.002] * count, [400] * count
+
+
+class _Through:
+    """Subprocesses: each frame 3 ms, all received."""
+
+    single_process = True
+
+    def __init__(self, calls):
+        self.calls = calls
+        self.sent = 0
+
+    def frames(self, count, rate_hz):
+        self.calls.append(('pipeline', count, rate_hz))
+        self.sent += count
+
+    def result(self):
+        return {'frames': self.sent, 'received': self.sent, 'pairs': 400,
+                'seconds': [0.003] * self.sent, 'to_pairs_seconds': [0.0025] * self.sent}
+
+    def close(self):
+        self.calls.append(('close',))
+        return []
+
+
+def test_each_pipeline_segment_follows_as_many_compute_frames_back_to_back_then_at_its_rate():
+    calls = []
+    row, times, pairs = bench_pipeline._interleaved(_Compute(calls), _Through(calls), 7, 30.0)
+    segment = -(-7 // bench_pipeline.SEGMENTS)
+    counts = [segment] * (7 // segment) + ([7 % segment] if 7 % segment else [])
+    assert calls == [step for count in counts for step in (
+        ('compute', count, None), ('compute', count, 30.0), ('pipeline', count, 30.0))] \
+        + [('close',)]
+    assert len(times[30.0]) == len(times[None]) == 7 and len(pairs) == 14
+    # The ratios' compute is the one at the camera rate; the other is beside it.
+    assert row['compute_p50_ms'] == pytest.approx(2.0)
+    assert row['back_to_back_compute_p50_ms'] == pytest.approx(1.0)
+    assert row['p50_ms'] == pytest.approx(3.0) and row['to_pairs_p50_ms'] == pytest.approx(2.5)
+    assert row['pipeline'] == 'one process' and row['frames'] == row['received'] == 7
+
+
+def test_pipeline_ratios_judge_the_targets_over_the_compute_at_the_camera_rate():
+    def row(p50, p99, max_ms, received=100):
+        return {'received': received, 'frames': 100, 'p50_ms': p50, 'p99_ms': p99,
+                'max_ms': max_ms, 'compute_p50_ms': 12.0, 'back_to_back_compute_p50_ms': 10.0}
+    rows = {'two processes': row(16.0, 37.0, 40.0), 'one process': row(15.0, 24.0, 30.0),
+            'transport only': row(5.0, 7.0, 8.0), 'first image only': row(3.5, 5.0, 6.0)}
+    ratios = {entry['pipeline']: entry
+              for entry in bench_pipeline.pipeline_ratios('1280x720', rows)}
+    one = ratios['one process']
+    assert one['p50_over_compute'] == pytest.approx(15.0 / 12.0)
+    assert one['p99_over_compute'] == pytest.approx(2.0)
+    assert one['p50_over_back_to_back_compute'] == pytest.approx(1.5)
+    assert one['p50_minus_compute_ms'] == pytest.approx(3.0)
+    assert one['p50_above_floor_ms'] == pytest.approx(15.0 - 10.0 - 3.5)
+    assert one['targets_met'] == {'p50_ms<=1.25x': True, 'p99_ms<=2x': True,
+                                  'max_ms<=100 ms': True}
+    # 37 ms is over 3x the 12 ms compute.
+    assert ratios['two processes']['targets_met'] == {'p99_ms<=3x': False}
+    floor = ratios['first image only']
+    assert floor['p50_floor_over_compute'] == pytest.approx((3.5 + 10.0) / 12.0)
+    assert floor['targets_met'] == {} and floor['p50_above_floor_ms'] is None
+    # A lost frame fails every target of its pipeline.
+    rows['one process'] = row(15.0, 24.0, 30.0, received=99)
+    lost = bench_pipeline.pipeline_ratios('1280x720', rows)[1]
+    assert not any(lost['targets_met'].values())

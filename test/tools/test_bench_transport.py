@@ -27,3 +27,20 @@ def test_the_first_image_floor_answers_at_the_left_image_and_never_at_the_right(
 def test_the_relay_refuses_arguments_it_does_not_know(capsys):
     assert bench_transport.main(['--first']) == 2
     assert 'usage: python -m stereo_normal_ros.tools.bench_transport' in capsys.readouterr().err
+
+
+def test_at_rate_yields_each_frame_no_earlier_than_its_due_time_waiting_in_spin_once():
+    import time
+    timeouts = []
+    rate_hz = 100.0
+    start = time.perf_counter()
+    yielded = []
+    for frame in bench_transport.at_rate(3, rate_hz, lambda timeout: (
+            timeouts.append(timeout), time.sleep(timeout / 2))):
+        yielded.append((frame, time.perf_counter() - start))
+    assert [frame for frame, _ in yielded] == [0, 1, 2]
+    # Frame k is due k + 1 periods after the call: never earlier (a busy machine is only later).
+    for frame, at in yielded:
+        assert at >= (frame + 1) / rate_hz
+    # It waited in spin_once, never for longer than what was left of a period.
+    assert timeouts and all(0 < timeout <= 1 / rate_hz for timeout in timeouts)
