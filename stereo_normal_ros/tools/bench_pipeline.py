@@ -38,8 +38,9 @@ are taken over the median of the compute frames at the camera rate
 interleaved with it: the same frames at the same rate, so that the ratio is
 the transport's and the executors' share alone. A machine that idles
 between frames wakes slower: on the 2-core VMs this was written on, the
-compute at 30 Hz took 1.1-1.6x its back-to-back time at the median, and
-``p50_over_back_to_back_compute`` gives that ratio too. Interleaving also
+compute at 30 Hz took 1.04-1.12x its back-to-back time at the median,
+and each pipeline's median over the back-to-back compute's is given too
+(``p50_over_back_to_back_compute``). Interleaving also
 makes a shared machine whose speed drifts during the run (by 1.9x from one
 minute to the next on those VMs) slow both sides alike. The compute rows
 (one at the camera rate, ``rate_hz`` None for back to back) hold all of
