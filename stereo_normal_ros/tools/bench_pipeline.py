@@ -40,9 +40,9 @@ the transport's and the executors' share alone. A machine that idles
 between frames wakes slower: on the 2-core VMs this was written on, the
 compute at 30 Hz took 1.04-1.12x its back-to-back time at the median,
 and each pipeline's median over the back-to-back compute's is given too
-(``p50_over_back_to_back_compute``). Interleaving also
-makes a shared machine whose speed drifts during the run (by 1.9x from one
-minute to the next on those VMs) slow both sides alike. The compute rows
+(``p50_over_back_to_back_compute``). Interleaving also makes a shared
+machine whose speed drifts during the run (by 1.9x from one minute to the
+next on those VMs) slow both sides alike. The compute rows
 (one at the camera rate, ``rate_hz`` None for back to back) hold all of
 their frames (twice ``frames`` each).
 
@@ -61,8 +61,9 @@ keeps freed memory for reuse, as the nodes' processes do
 Fast DDS profile (``config/fastdds_large_images.xml``), unless
 ``--fastdds-profile`` names another or '' (none). The ratios of the
 pipelines' percentiles to the median of the compute at the camera rate are
-the transport's and the executors' share; the targets at 1280 x 720: one process p50 <= 1.25x, p99
-<= 2x, no frame over 100 ms; two processes p99 <= 3x.
+the transport's and the executors' share; the targets at 1280 x 720: one
+process p50 <= 1.25x, p99 <= 2x, no frame over 100 ms; two processes p99
+<= 3x.
 """
 
 import os
