@@ -83,6 +83,15 @@ def test_general_epipolar_directions_match_like_rows():
         matcher.match(left, down, direction=(0.0, 1.0), refine=True)
 
 
+def test_a_horizontal_pair_is_told_apart_as_np_allclose_does():
+    row_search = StereoMatcher(MatcherConfig())
+    for direction in [(1.0, 0.0), (1.0 + 1e-5, 0.0), (1.0 + 2e-5, 0.0), (1.0, 1e-9),
+                      (1.0, 2e-9), (-1.0, 0.0), (0.0, 1.0), (float('nan'), 0.0),
+                      (1.0, float('inf')), np.array([0.99999, 0.0], dtype=np.float32)]:
+        horizontal = bool(np.allclose(direction, (1.0, 0.0), atol=1e-9))
+        assert row_search.needs_features_b(direction) is not horizontal, direction
+
+
 def test_only_matchers_that_use_image_b_features_ask_for_them():
     left = texture(seed=4)
     right = shifted(left, -5.0)

@@ -208,7 +208,10 @@ class StereoMatcher:
 
 def _horizontal(direction: npt.ArrayLike) -> bool:
     """Whether an epipolar direction is (1, 0): a horizontal pair."""
-    return bool(np.allclose(direction, (1.0, 0.0), atol=1e-9))
+    # np.allclose(direction, (1, 0), atol=1e-9) written out for two numbers:
+    # it is asked several times per frame, and allclose costs ~25 us a call.
+    x, y = (float(value) for value in np.asarray(direction, dtype=np.float64).reshape(2))
+    return abs(x - 1.0) <= 1e-9 + 1e-5 and abs(y) <= 1e-9
 
 
 def _lap(timings, stage, since):
