@@ -236,47 +236,41 @@ def test_a_sigint_the_child_ignored_while_it_started_is_sent_again():
 _WAITS = 'import time; print("up", flush=True); time.sleep(60)'
 
 
-def test_a_ctrl_c_while_a_child_is_started_stops_that_child_before_it_ends_the_tool(
-        tmp_path, monkeypatch):
+@pytest.fixture
+def ctrl_c_in_popen(monkeypatch):
+    """Every child start_logged starts gets a Ctrl-C in Popen, once it exists; yield them."""
     started = []
+    real_popen = subprocess.Popen
 
     def popen_then_ctrl_c(*args, **kwargs):
-        # The Ctrl-C lands in Popen, once the child exists.
         started.append(real_popen(*args, **kwargs))
         signal.raise_signal(signal.SIGINT)
         return started[-1]
-    real_popen = subprocess.Popen
     monkeypatch.setattr(ros_env.subprocess, 'Popen', popen_then_ctrl_c)
+    yield started
+    for child in started:
+        if child.poll() is None:
+            child.kill()
+        child.wait()
+
+
+def test_a_ctrl_c_while_a_child_is_started_stops_that_child_before_it_ends_the_tool(
+        tmp_path, ctrl_c_in_popen):
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with pytest.raises(KeyboardInterrupt):
             ros_env.start_logged(['-c', _WAITS], tmp_path / 'child.log')
     finally:
         signal.signal(signal.SIGINT, previous)
-        for child in started:
-            if child.poll() is None:
-                child.kill()
-                child.wait()
-                pytest.fail('the child was left running')
-    [child] = started
-    assert child.returncode is not None
+    [child] = ctrl_c_in_popen
+    # Stopped by start_logged, not by the fixture's clean-up.
+    assert child.poll() is not None, 'the child was left running'
 
 
-def test_a_signal_the_tool_ignores_does_not_stop_the_child_it_starts(tmp_path, monkeypatch):
-    started = []
-
-    def popen_then_ctrl_c(*args, **kwargs):
-        started.append(real_popen(*args, **kwargs))
-        signal.raise_signal(signal.SIGINT)
-        return started[-1]
-    real_popen = subprocess.Popen
-    monkeypatch.setattr(ros_env.subprocess, 'Popen', popen_then_ctrl_c)
+def test_a_signal_the_tool_ignores_does_not_stop_the_child_it_starts(tmp_path, ctrl_c_in_popen):
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         child = ros_env.start_logged(['-c', _WAITS], tmp_path / 'child.log')
         assert child.poll() is None
     finally:
         signal.signal(signal.SIGINT, previous)
-        for each in started:
-            each.kill()
-            each.wait()
