@@ -23,6 +23,8 @@ import sys
 import time
 from typing import Any, Mapping
 
+from stereo_normal_ros.tools.bench_transport import at_rate, timed_frames
+
 __all__ = ['InProcess', 'NAMESPACE', 'Subprocesses', 'wait_for_kernels']
 
 #: The namespace of the in-process nodes.
@@ -148,7 +150,6 @@ class InProcess:
         :class:`Subprocesses` does); None: each right after the last one's
         points, the machine kept busy.
         """
-        from stereo_normal_ros.tools.bench_transport import at_rate
         counts = self.triangulation.reporter.counts
         times, pairs = [], []
         for _ in range(count) if rate_hz is None else at_rate(
@@ -229,7 +230,6 @@ class Subprocesses:
 
     def frames(self, count: int, rate_hz: float) -> None:
         """Send ``count`` frames at ``rate_hz`` and wait for their points (or give up)."""
-        from stereo_normal_ros.tools.bench_transport import timed_frames
         from stereo_normal_ros.tools.real_pipeline import PipelineError
 
         pipeline = self.pipeline
