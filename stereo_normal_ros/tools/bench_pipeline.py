@@ -237,7 +237,8 @@ def _interleaved(own: Any, through: Any, frames: int, rate_hz: float) -> tuple:
            'pairs': figures['pairs'], **_percentiles(figures['seconds']),
            'to_pairs_p50_ms': _percentiles(figures['to_pairs_seconds'])['p50_ms'],
            'compute_p50_ms': _percentiles(times[rate_hz])['p50_ms'],
-           'back_to_back_compute_p50_ms': _percentiles(times[None])['p50_ms']}
+           'back_to_back_compute_p50_ms': _percentiles(times[None])['p50_ms'],
+           'slowest_frames': figures['slowest'], 'lost_frames': figures['lost']}
     return row, times, pairs
 
 
@@ -293,6 +294,17 @@ def _ms(value: float | None) -> str:
     return '-' if value is None else f'{value:.1f}'
 
 
+def _slowest(line: Mapping[str, Any]) -> str:
+    """One line: a pipeline row's slowest frames (when sent, to the points, to the pairs)."""
+    text = 'slowest: ' + '; '.join(
+        f'frame {frame["frame"]} (sent at {frame["sent_s"]:.1f} s) {frame["ms"]:.1f} ms'
+        + ('' if frame['to_pairs_ms'] is None else f', its pairs at {frame["to_pairs_ms"]:.1f}')
+        for frame in line['slowest_frames'])
+    if line['lost_frames']:
+        text += '; lost: ' + ', '.join(str(number) for number in line['lost_frames'])
+    return text
+
+
 def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> None:
     """Print the compute, latency and ratio rows of :func:`run`."""
     profile = next((row['profile'] for row in result['latency']), '') or 'default Fast DDS'
@@ -315,6 +327,8 @@ def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> N
                 print(f'  {"":<9} {line["pipeline"]:<22} {received:>7} {"":>6} '
                       f'{_ms(line["p50_ms"]):>8} {_ms(line["p99_ms"]):>8} '
                       f'{_ms(line["max_ms"]):>8} {_ms(line["to_pairs_p50_ms"]):>13}')
+                if line.get('slowest_frames') or line.get('lost_frames'):
+                    print(f'  {"":<9}   {_slowest(line)}')
     compute_ms = {(line['size'], line['pipeline']): line['compute_p50_ms']
                   for line in result['latency']}
     for row in result['pipeline_ratios']:

@@ -31,13 +31,15 @@ import sys
 import time
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
-__all__ = ['AnswerGate', 'FIRST_IMAGE', 'RELAY_NAME', 'TRANSPORT', 'at_rate', 'main',
-           'timed_frames', 'transport_floor']
+__all__ = ['AnswerGate', 'FIRST_IMAGE', 'RELAY_NAME', 'SLOWEST', 'TRANSPORT', 'at_rate',
+           'main', 'slowest_frames', 'timed_frames', 'transport_floor']
 
 RELAY_NAME = 'bench_image_relay'
 #: The rows' names: the relay answers once both images are in, or once the first is.
 TRANSPORT = 'transport only'
 FIRST_IMAGE = 'first image only'
+#: How many of a pipeline's slowest frames its row describes.
+SLOWEST = 3
 _CAMERAS = ('left', 'right')
 _READY_TIMEOUT_S = 30.0
 _DRAIN_TIMEOUT_S = 10.0
@@ -101,8 +103,9 @@ def transport_floor(log_folder: pathlib.Path, messages: Mapping[str, Any], frame
     -------
     dict
         ``pipeline`` (:data:`TRANSPORT` or :data:`FIRST_IMAGE`), ``frames``,
-        ``received``, ``rate_hz`` and the seconds of every received frame
-        (``seconds``).
+        ``received``, ``rate_hz``, the seconds of every received frame
+        (``seconds``), and ``slowest_frames`` and ``lost_frames`` of
+        :func:`slowest_frames` (no pairs).
 
     """
     import rclpy
@@ -166,13 +169,15 @@ def transport_floor(log_folder: pathlib.Path, messages: Mapping[str, Any], frame
                             publishers, serialized, arrived, frames, rate_hz,
                             lambda done: spin_until(done, _DRAIN_TIMEOUT_S, ''))
         seconds = [arrived[key] - start for key, start in sent.items() if key in arrived]
+        slowest, lost = slowest_frames(sent, arrived, {})
     finally:
         shut_down_client(executor, node, context)
         problem = stop_process(process, _STOP_TIMEOUT_S)
     if problem:
         raise OSError(f'the image relay {problem}:\n' + log_tail(log))
     return {'pipeline': FIRST_IMAGE if first_image else TRANSPORT, 'frames': frames,
-            'received': len(seconds), 'rate_hz': rate_hz, 'seconds': seconds}
+            'received': len(seconds), 'rate_hz': rate_hz, 'seconds': seconds,
+            'slowest_frames': slowest, 'lost_frames': lost}
 
 
 class AnswerGate:
@@ -237,3 +242,30 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == '__main__':
     sys.exit(main())
+
+
+def slowest_frames(sent: Mapping[Any, float], points: Mapping[Any, float],
+                   pairs: Mapping[Any, float], count: int = SLOWEST) -> tuple[list, list]:
+    """
+    Describe a pipeline's ``count`` slowest frames, and the frames it lost.
+
+    ``sent``, ``points`` and ``pairs``: ``{frame key: perf_counter time}`` of
+    each frame's first publish, of its ``points``' arrival and of its
+    ``keypoint_pairs``' arrival. Returns the slowest frames, slowest first,
+    each ``{'frame': its number in the order sent (from 0), 'sent_s': when
+    it was sent, seconds after the first frame, 'ms': to its points,
+    'to_pairs_ms': to its pairs (None if they did not arrive)}``, and the
+    numbers of the frames whose points never arrived. Whether a late frame
+    was late before its pairs (the images' way and the matching) or after
+    them (the triangulation and the points' way) tells where to look.
+    """
+    order = sorted(sent, key=sent.__getitem__)
+    if not order:
+        return [], []
+    first = sent[order[0]]
+    arrived = sorted((sent[key] - points[key], number, key)
+                     for number, key in enumerate(order) if key in points)
+    slowest = [{'frame': number, 'sent_s': sent[key] - first, 'ms': -1e3 * minus_seconds,
+                'to_pairs_ms': 1e3 * (pairs[key] - sent[key]) if key in pairs else None}
+               for minus_seconds, number, key in arrived[:count]]
+    return slowest, [number for number, key in enumerate(order) if key not in points]

@@ -23,7 +23,7 @@ import sys
 import time
 from typing import Any, Mapping
 
-from stereo_normal_ros.tools.bench_transport import at_rate, timed_frames
+from stereo_normal_ros.tools.bench_transport import at_rate, slowest_frames, timed_frames
 
 __all__ = ['InProcess', 'NAMESPACE', 'Subprocesses', 'wait_for_kernels']
 
@@ -251,7 +251,9 @@ class Subprocesses:
 
         ``frames``, ``received``, ``seconds`` (of each frame whose points
         arrived), ``to_pairs_seconds`` (to the arrival of ``keypoint_pairs``,
-        over the same frames) and ``pairs`` (median per frame).
+        over the same frames), ``pairs`` (median per frame), and ``slowest``
+        and ``lost`` of
+        :func:`~stereo_normal_ros.tools.bench_transport.slowest_frames`.
         """
         import numpy as np
         arrival = self.pipeline.arrival
@@ -261,8 +263,10 @@ class Subprocesses:
         to_pairs = [arrival['/keypoint_pairs'][key] - start for key, start in sent.items()
                     if key in arrival['/keypoint_pairs'] and key in arrival['/points']]
         pairs = [msg.width for msg in self.pipeline.received['/keypoint_pairs'].values()]
+        slowest, lost = slowest_frames(sent, arrival['/points'], arrival['/keypoint_pairs'])
         return {'frames': len(sent), 'received': len(seconds), 'seconds': seconds,
-                'to_pairs_seconds': to_pairs, 'pairs': int(np.median(pairs)) if pairs else 0}
+                'to_pairs_seconds': to_pairs, 'pairs': int(np.median(pairs)) if pairs else 0,
+                'slowest': slowest, 'lost': lost}
 
     def close(self) -> list:
         """Stop the processes; return what went wrong with them (empty if nothing)."""

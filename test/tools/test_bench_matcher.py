@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 from stereo_normal_ros.tools import bench_matcher, cli
+from stereo_normal_ros.tools.bench_transport import SLOWEST
 
 
 @pytest.fixture
@@ -73,6 +74,18 @@ def test_bench_matcher_reports_frame_rates_and_latencies(commands, capsys):
         assert row['size'] == '741x500' and row['encoding'] == 'rgb8' and row['rate_hz'] == 30.0
         assert row['profile'].endswith('fastdds_large_images.xml')
         assert 0 < row['p50_ms'] <= row['p99_ms'] <= row['max_ms']
+        # Its slowest frames, slowest first, numbered in the order sent, and those it lost.
+        slowest = row['slowest_frames']
+        assert len(slowest) == min(SLOWEST, row['received'])
+        assert slowest[0]['ms'] == pytest.approx(row['max_ms'])
+        assert [frame['ms'] for frame in slowest] == sorted(
+            (frame['ms'] for frame in slowest), reverse=True)
+        assert len(row['lost_frames']) == row['frames'] - row['received']
+        numbers = [frame['frame'] for frame in slowest] + row['lost_frames']
+        assert sorted(set(numbers)) == sorted(numbers) and set(numbers) <= set(range(3))
+        for frame in slowest:
+            pipeline = row['pipeline'] in ('two processes', 'one process')
+            assert (frame['to_pairs_ms'] > 0) if pipeline else frame['to_pairs_ms'] is None
     for row in result['latency'][:2]:
         # A matcher slower than the camera skips sets (never behind): at
         # least one frame comes through, none twice.

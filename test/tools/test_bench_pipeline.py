@@ -100,7 +100,9 @@ class _Through:
 
     def result(self):
         return {'frames': self.sent, 'received': self.sent, 'pairs': 400,
-                'seconds': [0.003] * self.sent, 'to_pairs_seconds': [0.0025] * self.sent}
+                'seconds': [0.003] * self.sent, 'to_pairs_seconds': [0.0025] * self.sent,
+                'slowest': [{'frame': 4, 'sent_s': 0.13, 'ms': 3.0, 'to_pairs_ms': 2.5}],
+                'lost': []}
 
     def close(self):
         self.calls.append(('close',))
@@ -121,6 +123,8 @@ def test_each_pipeline_segment_follows_as_many_compute_frames_back_to_back_then_
     assert row['back_to_back_compute_p50_ms'] == pytest.approx(1.0)
     assert row['p50_ms'] == pytest.approx(3.0) and row['to_pairs_p50_ms'] == pytest.approx(2.5)
     assert row['pipeline'] == 'one process' and row['frames'] == row['received'] == 7
+    assert row['slowest_frames'] == [{'frame': 4, 'sent_s': 0.13, 'ms': 3.0,
+                                      'to_pairs_ms': 2.5}] and row['lost_frames'] == []
 
 
 def test_pipeline_ratios_judge_the_targets_over_the_compute_at_the_camera_rate():
@@ -148,3 +152,12 @@ def test_pipeline_ratios_judge_the_targets_over_the_compute_at_the_camera_rate()
     rows['one process'] = row(15.0, 24.0, 30.0, received=99)
     lost = bench_pipeline.pipeline_ratios('1280x720', rows)[1]
     assert not any(lost['targets_met'].values())
+
+
+def test_the_report_line_of_the_slowest_frames_names_each_and_the_lost_ones():
+    line = bench_pipeline._slowest({
+        'slowest_frames': [{'frame': 57, 'sent_s': 1.94, 'ms': 143.9, 'to_pairs_ms': 141.2},
+                           {'frame': 3, 'sent_s': 0.1, 'ms': 20.0, 'to_pairs_ms': None}],
+        'lost_frames': [7, 9]})
+    assert line == ('slowest: frame 57 (sent at 1.9 s) 143.9 ms, its pairs at 141.2; '
+                    'frame 3 (sent at 0.1 s) 20.0 ms; lost: 7, 9')

@@ -44,3 +44,20 @@ def test_at_rate_yields_each_frame_no_earlier_than_its_due_time_waiting_in_spin_
         assert at >= (frame + 1) / rate_hz
     # It waited in spin_once, never for longer than what was left of a period.
     assert timeouts and all(0 < timeout <= 1 / rate_hz for timeout in timeouts)
+
+
+def test_slowest_frames_are_numbered_in_the_order_sent_and_the_lost_ones_listed():
+    # Keys in no particular order; frame numbers follow the send times.
+    sent = {'c': 10.0, 'a': 10.1, 'e': 10.2, 'b': 10.3, 'd': 10.4}
+    points = {'c': 10.010, 'a': 10.150, 'b': 10.320, 'd': 10.411}
+    pairs = {'c': 10.008, 'a': 10.140, 'd': 10.409}
+    slowest, lost = bench_transport.slowest_frames(sent, points, pairs, count=3)
+    assert [frame['frame'] for frame in slowest] == [1, 3, 4]       # 50, 20, 11 ms
+    assert [round(frame['ms'], 6) for frame in slowest] == [50.0, 20.0, 11.0]
+    assert [round(frame['sent_s'], 6) for frame in slowest] == [0.1, 0.3, 0.4]
+    assert round(slowest[0]['to_pairs_ms'], 6) == 40.0
+    assert slowest[1]['to_pairs_ms'] is None                        # its pairs never came
+    assert lost == [2]                                              # 'e': no points
+    assert bench_transport.slowest_frames({}, {}, {}) == ([], [])
+    everything, _ = bench_transport.slowest_frames(sent, points, pairs, count=10)
+    assert len(everything) == 4
