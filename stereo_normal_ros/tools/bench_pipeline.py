@@ -327,7 +327,7 @@ def print_report(result: Mapping[str, list], rate_hz: float, encoding: str) -> N
                 print(f'  {"":<9} {line["pipeline"]:<22} {received:>7} {"":>6} '
                       f'{_ms(line["p50_ms"]):>8} {_ms(line["p99_ms"]):>8} '
                       f'{_ms(line["max_ms"]):>8} {_ms(line["to_pairs_p50_ms"]):>13}')
-                if line.get('slowest_frames') or line.get('lost_frames'):
+                if line['slowest_frames'] or line['lost_frames']:
                     print(f'  {"":<9}   {_slowest(line)}')
     compute_ms = {(line['size'], line['pipeline']): line['compute_p50_ms']
                   for line in result['latency']}

@@ -91,6 +91,34 @@ def at_rate(frames: int, rate_hz: float, spin_once: Callable[[float], object]) -
         yield frame
 
 
+def slowest_frames(sent: Mapping[Any, float], points: Mapping[Any, float],
+                   pairs: Mapping[Any, float], count: int = SLOWEST) -> tuple[list, list]:
+    """
+    Describe a pipeline's ``count`` slowest frames, and the frames it lost.
+
+    ``sent``, ``points`` and ``pairs``: ``{frame key: perf_counter time}`` of
+    each frame's first publish, of its ``points``' arrival and of its
+    ``keypoint_pairs``' arrival. Returns the slowest frames, slowest first,
+    each ``{'frame': its number in the order sent (from 0), 'sent_s': when
+    it was sent, seconds after the first frame, 'ms': to its points,
+    'to_pairs_ms': to its pairs (None if they did not arrive)}``, and the
+    numbers of the frames whose points never arrived. Whether a late frame
+    was late before its pairs (the images' way and the matching) or after
+    them (the triangulation and the points' way) tells where to look.
+    """
+    order = sorted(sent, key=sent.__getitem__)
+    if not order:
+        return [], []
+    first = sent[order[0]]
+    arrived = [(number, key) for number, key in enumerate(order) if key in points]
+    arrived.sort(key=lambda frame: points[frame[1]] - sent[frame[1]], reverse=True)
+    slowest = [{'frame': number, 'sent_s': sent[key] - first,
+                'ms': 1e3 * (points[key] - sent[key]),
+                'to_pairs_ms': 1e3 * (pairs[key] - sent[key]) if key in pairs else None}
+               for number, key in arrived[:count]]
+    return slowest, [number for number, key in enumerate(order) if key not in points]
+
+
 def transport_floor(log_folder: pathlib.Path, messages: Mapping[str, Any], frames: int,
                     rate_hz: float, first_image: bool = False) -> dict:
     """
@@ -242,30 +270,3 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == '__main__':
     sys.exit(main())
-
-
-def slowest_frames(sent: Mapping[Any, float], points: Mapping[Any, float],
-                   pairs: Mapping[Any, float], count: int = SLOWEST) -> tuple[list, list]:
-    """
-    Describe a pipeline's ``count`` slowest frames, and the frames it lost.
-
-    ``sent``, ``points`` and ``pairs``: ``{frame key: perf_counter time}`` of
-    each frame's first publish, of its ``points``' arrival and of its
-    ``keypoint_pairs``' arrival. Returns the slowest frames, slowest first,
-    each ``{'frame': its number in the order sent (from 0), 'sent_s': when
-    it was sent, seconds after the first frame, 'ms': to its points,
-    'to_pairs_ms': to its pairs (None if they did not arrive)}``, and the
-    numbers of the frames whose points never arrived. Whether a late frame
-    was late before its pairs (the images' way and the matching) or after
-    them (the triangulation and the points' way) tells where to look.
-    """
-    order = sorted(sent, key=sent.__getitem__)
-    if not order:
-        return [], []
-    first = sent[order[0]]
-    arrived = sorted((sent[key] - points[key], number, key)
-                     for number, key in enumerate(order) if key in points)
-    slowest = [{'frame': number, 'sent_s': sent[key] - first, 'ms': -1e3 * minus_seconds,
-                'to_pairs_ms': 1e3 * (pairs[key] - sent[key]) if key in pairs else None}
-               for minus_seconds, number, key in arrived[:count]]
-    return slowest, [number for number, key in enumerate(order) if key not in points]
